@@ -1,0 +1,171 @@
+"""A flock: agents are particles under the four forces of Reynolds-style flocking.
+
+Every pair (a, b) of agents interacts, with d = x_b − x_a and s = |d|² (the
+squared distance; no square root is ever taken, so every force is smooth). All
+weights use the compact-support bump w(s; R) = (1 − s/R²)³₊ of
+:func:`models.kernels.smooth_bump`, which is C² and vanishes at radius R.
+
+Force on agent a from agent b (agent b receives the opposite force):
+
+* **Collision avoidance** (separation):
+  f = −k_sep · w(s; R_sep) · d / (s + ε²), peak near r = ε, zero beyond R_sep.
+* **Velocity matching** (alignment):
+  f = (k_ali / n) · w(s; R_ali) · (v_b − v_a).
+* **Flock centering** (cohesion):
+  f = (k_coh / n) · w(s; R_coh) · d, a spring towards neighbours' centre.
+
+Per agent, with no partner:
+
+* **Wander**: a fixed random smooth force field per agent,
+  f_i(x) = A / √K · Σ_k a_ik sin(ω_ik · x + φ_ik), with K modes, random unit
+  directions a_ik, wave vectors ω_ik of length 2π/L and phases φ_ik, all drawn
+  once from ``seed``. It is held fixed during optimisation; the same seed gives
+  the same flock. As an agent moves the force it feels changes, which is what
+  makes the motion wander.
+* **Drag**: −c v_i, which keeps speeds bounded.
+
+The pair kernel is one small SX Function lifted over the n(n−1)/2 pairs with
+``Function.map`` (:func:`models.kernels.lift_pairs`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from . import _checks
+from .integrators import symplectic_euler
+from .kernels import lift_pairs, smooth_bump
+
+__all__ = ["Flock"]
+
+
+@dataclass(frozen=True, eq=False)
+class Flock:
+    """A flock of ``n_agents`` agents in 2-D or 3-D.
+
+    Parameters (lengths in m, forces in N, masses in kg)
+    ----------
+    n_agents : number of agents (>= 1).
+    dim : 2 or 3.
+    seed : seed of the wander field and of :meth:`initial_state`.
+    mass : scalar or (n_agents,) masses.
+    separation_strength, separation_radius, separation_softening : k_sep, R_sep, ε.
+    alignment_strength, alignment_radius : k_ali, R_ali.
+    cohesion_strength, cohesion_radius : k_coh, R_coh.
+    wander_strength, wander_length, wander_modes : A, L, K of the wander field.
+    drag : c, linear drag [kg/s].
+    """
+
+    n_agents: int
+    dim: int = 2
+    seed: int = 0
+    mass: object = 1.0
+    separation_strength: float = 2.0
+    separation_radius: float = 0.6
+    separation_softening: float = 0.1
+    alignment_strength: float = 1.0
+    alignment_radius: float = 2.0
+    cohesion_strength: float = 1.0
+    cohesion_radius: float = 6.0
+    wander_strength: float = 0.3
+    wander_length: float = 2.0
+    wander_modes: int = 3
+    drag: float = 0.2
+    masses: np.ndarray = field(init=False, repr=False)
+    pairs: np.ndarray = field(init=False, repr=False)
+    _wander: tuple = field(init=False, repr=False)
+
+    def __post_init__(self):
+        n = _checks.positive_int("n_agents", self.n_agents)
+        if self.dim not in (2, 3) or isinstance(self.dim, bool):
+            raise ValueError(f"dim must be 2 or 3, got {self.dim!r}")
+        _checks.positive_int("seed", self.seed, minimum=0)
+        object.__setattr__(self, "masses", _checks.float_array("mass", self.mass, (n,), positive=True))
+        for name in ("separation_radius", "separation_softening", "alignment_radius",
+                     "cohesion_radius", "wander_length"):
+            _checks.finite_float(name, getattr(self, name), positive=True)
+        for name in ("separation_strength", "alignment_strength", "cohesion_strength",
+                     "wander_strength", "drag"):
+            _checks.finite_float(name, getattr(self, name), nonnegative=True)
+        _checks.positive_int("wander_modes", self.wander_modes)
+        ia, ib = np.triu_indices(n, k=1)
+        object.__setattr__(self, "pairs", np.stack([ia, ib], axis=1))
+        rng = np.random.default_rng(self.seed)
+        K, d = self.wander_modes, self.dim
+        a = rng.normal(size=(K, d, n))
+        a /= np.linalg.norm(a, axis=1, keepdims=True)
+        w = rng.normal(size=(K, d, n))
+        w *= (2 * np.pi / self.wander_length) / np.linalg.norm(w, axis=1, keepdims=True)
+        phi = rng.uniform(0, 2 * np.pi, size=(K, 1, n))
+        object.__setattr__(self, "_wander", (a, w, phi))
+
+    @property
+    def n_particles(self) -> int:
+        return self.n_agents
+
+    @property
+    def n_state(self) -> int:
+        return 2 * self.n_agents * self.dim
+
+    def pair_kernel(self) -> ca.Function:
+        """SX kernel ``(x_a, x_b, v_a, v_b) -> f_a``, each (dim,): the force on a from b."""
+        d = self.dim
+        xa, xb, va, vb = (ca.SX.sym(s, d) for s in ("x_a", "x_b", "v_a", "v_b"))
+        dx = xb - xa
+        s = ca.sumsqr(dx)
+        n = float(self.n_agents)
+        f = (-self.separation_strength * smooth_bump(s, self.separation_radius)
+             * dx / (s + self.separation_softening**2)
+             + self.alignment_strength / n * smooth_bump(s, self.alignment_radius) * (vb - va)
+             + self.cohesion_strength / n * smooth_bump(s, self.cohesion_radius) * dx)
+        return ca.Function("flock_pair", [xa, xb, va, vb], [f], ["x_a", "x_b", "v_a", "v_b"], ["f_a"])
+
+    def wander_force(self, x):
+        """Wander force on flat positions (n_agents*dim,) -> (n_agents*dim,) [N]."""
+        a, w, phi = self._wander
+        d, n = self.dim, self.n_agents
+        X = ca.reshape(x, d, n)
+        F = 0
+        for k in range(self.wander_modes):
+            phase = ca.sum1(ca.DM(w[k]) * X) + ca.DM(phi[k])
+            F = F + ca.DM(a[k]) * ca.repmat(ca.sin(phase), d, 1)
+        F = self.wander_strength / np.sqrt(self.wander_modes) * F
+        return ca.reshape(F, n * d, 1)
+
+    def force(self, x, v):
+        """Total force F(x, v) on flat vectors (n_agents*dim,) [N]."""
+        f = self.wander_force(x) - self.drag * v
+        if self.n_agents > 1:
+            pair = lift_pairs(self.pair_kernel(), self.pairs[:, 0], self.pairs[:, 1],
+                              self.n_agents, self.dim)
+            f = f + pair(x, v)
+        return f
+
+    def step_function(self, dt: float) -> ca.Function:
+        """Symplectic-Euler step f(q, u) -> q_next (see :mod:`models.integrators`)."""
+        dt = _checks.finite_float("dt", dt, positive=True)
+        return symplectic_euler(self.force, self.masses, self.dim, dt)
+
+    def initial_state(self, spacing: float = 0.5, velocity=None, jitter: float = 0.1,
+                      center=None) -> tuple[np.ndarray, np.ndarray]:
+        """A jittered square (or cubic) lattice of agents, reproducible from ``seed``.
+
+        Returns x0, v0, each (n_agents, dim): positions ``spacing`` apart around
+        ``center`` (default origin), plus uniform jitter of ±jitter·spacing;
+        velocities equal to ``velocity`` (default zero) plus 5 % noise.
+        """
+        spacing = _checks.finite_float("spacing", spacing, positive=True)
+        d, n = self.dim, self.n_agents
+        rng = np.random.default_rng([self.seed, 1])
+        side = int(np.ceil(n ** (1.0 / d)))
+        grid = np.stack(np.meshgrid(*[np.arange(side)] * d, indexing="ij"), -1).reshape(-1, d)[:n]
+        x0 = (grid - grid.mean(axis=0)) * spacing
+        x0 += rng.uniform(-jitter, jitter, size=x0.shape) * spacing
+        if center is not None:
+            x0 += _checks.vector("center", center, d)
+        vel = np.zeros(d) if velocity is None else _checks.vector("velocity", velocity, d)
+        v0 = vel + 0.05 * (np.linalg.norm(vel) + 0.1) * rng.normal(size=(n, d))
+        return x0, v0

@@ -1,0 +1,65 @@
+"""Free particles: no interaction, optional gravity and linear drag.
+
+Force law: F_i(x, v) = m_i g − c v_i, with gravity g (dim,) [m/s²] and drag
+coefficient c [kg/s] (both off by default). With both off the dynamics are
+linear and the keyframe problem is linear–quadratic, so its optimum has a
+closed form (the tests use it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from . import _checks
+from .integrators import symplectic_euler
+
+__all__ = ["FreeParticles"]
+
+
+@dataclass(frozen=True, eq=False)
+class FreeParticles:
+    """``n_particles`` non-interacting particles in ``dim`` dimensions.
+
+    Parameters
+    ----------
+    n_particles : number of particles (>= 1).
+    dim : spatial dimension (1, 2 or 3).
+    mass : scalar or (n_particles,) masses M [kg], > 0.
+    gravity : None, or (dim,) acceleration g [m/s²] (e.g. (0, -9.81)).
+    drag : linear drag coefficient c >= 0 [kg/s]; force −c v.
+    """
+
+    n_particles: int
+    dim: int = 2
+    mass: object = 1.0
+    gravity: object = None
+    drag: float = 0.0
+    masses: np.ndarray = field(init=False, repr=False)
+    _g: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self):
+        n = _checks.positive_int("n_particles", self.n_particles)
+        d = _checks.positive_int("dim", self.dim)
+        if d > 3:
+            raise ValueError(f"dim must be 1, 2 or 3, got {d}")
+        object.__setattr__(self, "masses", _checks.float_array("mass", self.mass, (n,), positive=True))
+        g = np.zeros(d) if self.gravity is None else _checks.vector("gravity", self.gravity, d)
+        object.__setattr__(self, "_g", g)
+        object.__setattr__(self, "drag", _checks.finite_float("drag", self.drag, nonnegative=True))
+
+    @property
+    def n_state(self) -> int:
+        return 2 * self.n_particles * self.dim
+
+    def force(self, x, v):
+        """F(x, v) = M g − c v on flat vectors (n_particles*dim,) [N]."""
+        mg = ca.DM((self.masses[:, None] * self._g[None, :]).ravel())
+        return mg - self.drag * v
+
+    def step_function(self, dt: float) -> ca.Function:
+        """Symplectic-Euler step f(q, u) -> q_next (see :mod:`models.integrators`)."""
+        dt = _checks.finite_float("dt", dt, positive=True)
+        return symplectic_euler(self.force, self.masses, self.dim, dt, expand=True)

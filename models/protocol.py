@@ -1,0 +1,72 @@
+"""The model protocol: what :mod:`ocp` needs from a particle system.
+
+State layout (the one place it is defined)
+------------------------------------------
+A system of ``n_particles`` particles in ``dim`` dimensions has positions
+``x`` and velocities ``v``, each an array ``(n_particles, dim)``. The state
+vector of step n is the flat column
+
+    q_n = [x_n.ravel(); v_n.ravel()]        length n_state = 2 * n_particles * dim
+
+with particle-major (C-order) ravelling, so coordinate k of particle i sits at
+``q[i*dim + k]`` (position) and ``q[n_particles*dim + i*dim + k]`` (velocity).
+Control forces u_n are laid out like ``x_n.ravel()``: length ``n_particles*dim``.
+
+Inside CasADi, ``reshape(x, dim, n_particles)`` (column-major) therefore gives
+one column per particle, which is how the pair and spring kernels gather.
+
+The protocol
+------------
+A model is any object with
+
+* ``n_particles: int`` and ``dim: int``;
+* ``masses``: array ``(n_particles,)`` of masses M [kg], all > 0;
+* ``n_state``: ``2 * n_particles * dim``;
+* ``step_function(dt) -> casadi.Function`` returning the one-step map
+  q_{n+1} = f(q_n, u_n) with inputs ``q`` (n_state,) and ``u``
+  (n_particles*dim,) and the single output ``q_next`` (n_state,).
+
+:mod:`ocp` calls the step from MX, chains it with ``Function.mapaccum`` and
+differentiates it in reverse mode; it never looks inside.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["ParticleModel", "pack_state", "unpack_state"]
+
+
+@runtime_checkable
+class ParticleModel(Protocol):
+    """Structural type of a particle model (see the module docstring)."""
+
+    n_particles: int
+    dim: int
+
+    @property
+    def masses(self) -> np.ndarray: ...
+
+    @property
+    def n_state(self) -> int: ...
+
+    def step_function(self, dt: float) -> ca.Function: ...
+
+
+def pack_state(x: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """q = [x.ravel(); v.ravel()] from x, v each ``(n_particles, dim)``."""
+    x = np.asarray(x, dtype=float)
+    v = np.asarray(v, dtype=float)
+    return np.concatenate([x.ravel(), v.ravel()])
+
+
+def unpack_state(q: np.ndarray, n_particles: int, dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """Split q (..., n_state) into x, v each ``(..., n_particles, dim)``."""
+    q = np.asarray(q, dtype=float)
+    nd = n_particles * dim
+    lead = q.shape[:-1]
+    return (q[..., :nd].reshape(lead + (n_particles, dim)),
+            q[..., nd:].reshape(lead + (n_particles, dim)))

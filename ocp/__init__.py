@@ -1,0 +1,39 @@
+"""Keyframe control of particle systems by the adjoint method, posed in CasADi.
+
+Wojtan, Mucha & Turk, "Keyframe Control of Complex Particle Systems Using the
+Adjoint Method" (SCA 2006): find the smallest control forces u that make a
+simulated particle system q_{n+1} = f(q_n, u_n) hit keyframes q*_n,
+
+    argmin_u φ(u, Q) = ½ Σ_n ‖W_n (q_n − q*_n)‖² + ½ α Σ_n ‖C_n u‖².
+
+The whole public API is re-exported here.
+"""
+
+from ._tracking import Iterate
+from .adjoint import adjoint_gradient
+from .controls import ControlMap, PerParticleForces
+from .ipopt import Ipopt
+from .keyframes import CenterOfMassKeyframe, Keyframe, ShapeKeyframe, StateKeyframe
+from .lbfgs import LBFGS
+from .problem import KeyframeProblem
+from .solution import Solution, Status
+from .solve import solve
+from .trajectory import Trajectory
+
+__all__ = [
+    "CenterOfMassKeyframe",
+    "ControlMap",
+    "Ipopt",
+    "Iterate",
+    "Keyframe",
+    "KeyframeProblem",
+    "LBFGS",
+    "PerParticleForces",
+    "ShapeKeyframe",
+    "Solution",
+    "StateKeyframe",
+    "Status",
+    "Trajectory",
+    "adjoint_gradient",
+    "solve",
+]

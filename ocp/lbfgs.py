@@ -1,0 +1,116 @@
+"""L-BFGS-B (Zhu, Byrd, Lu & Nocedal), the original paper's optimiser, via scipy.
+
+Single shooting: each evaluation is one forward rollout storing q_0 … q_N and
+one reverse sweep (the adjoint q̂_n) giving dφ/du.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import scipy.optimize
+from threadpoolctl import threadpool_limits
+
+from . import _checks
+from ._tracking import StopSolve, Tracker
+from .solution import Solution, Status
+
+__all__ = ["LBFGS"]
+
+
+@dataclass(frozen=True)
+class LBFGS:
+    """Settings of the L-BFGS-B solver.
+
+    Attributes
+    ----------
+    max_iter : iteration limit.
+    history : number of correction pairs m kept (scipy's ``maxcor``).
+    gtol : stop when the projected gradient's largest entry is below this.
+    ftol : stop when the relative decrease of φ is below this.
+    max_evaluations : limit on evaluations of φ and dφ/du.
+    time_limit : seconds, or None; the best iterate so far is returned.
+    verbose : print one line per iteration.
+    callback : called with an :class:`ocp.Iterate` after each iteration.
+    blas_threads : BLAS threads during the solve (1 is much faster for L-BFGS-B's
+        small dense products on a shared machine).
+    codegen : evaluate φ and dφ/du through generated, compiled C.
+    """
+
+    max_iter: int = 500
+    history: int = 10
+    gtol: float = 1e-9
+    ftol: float = 1e-12
+    max_evaluations: int | None = None
+    time_limit: float | None = None
+    verbose: bool = False
+    callback: Callable | None = None
+    blas_threads: int | None = 1
+    codegen: bool = False
+
+    name = "lbfgs"
+
+    def __post_init__(self):
+        _checks.integer("LBFGS.max_iter", self.max_iter, minimum=0)
+        _checks.integer("LBFGS.history", self.history, minimum=1)
+        _checks.real("LBFGS.gtol", self.gtol, nonnegative=True)
+        _checks.real("LBFGS.ftol", self.ftol, nonnegative=True)
+        if self.max_evaluations is not None:
+            _checks.integer("LBFGS.max_evaluations", self.max_evaluations, minimum=1)
+        if self.time_limit is not None:
+            _checks.real("LBFGS.time_limit", self.time_limit, positive=True)
+        if self.callback is not None and not callable(self.callback):
+            raise TypeError("LBFGS.callback must be callable or None")
+
+    def run(self, problem, u0: np.ndarray) -> Solution:
+        tracker = Tracker(problem, self.time_limit, self.callback, self.verbose, self.name)
+
+        def fun(u):
+            f, g, finite = tracker.fg(u)
+            if not finite:
+                # Make the line search back off: a value above every finite one seen,
+                # and the last good gradient so the direction stays sane.
+                big = (abs(tracker.best_f) + 1.0) * 1e6 if np.isfinite(tracker.best_f) else 1e300
+                g = tracker.best_g if tracker.best_g is not None else np.zeros_like(u)
+                return big, g
+            return f, g
+
+        f0, g0, finite0 = tracker.fg(u0)
+        if not finite0:
+            return tracker.solution(Status.NONFINITE, 0, u0, {"message": "non-finite objective at u0"})
+        tracker.record(f0, g0, u0)
+
+        def callback(intermediate_result):
+            f = float(intermediate_result.fun)
+            u = intermediate_result.x
+            g = tracker.last[2] if tracker.last[0] is not None and np.array_equal(tracker.last[0], u) else None
+            tracker.record(f, g, u)
+
+        bounds = None
+        if problem.u_bounds is not None:
+            bounds = scipy.optimize.Bounds(*problem.u_bounds)
+        options = {"maxiter": self.max_iter, "maxcor": self.history, "gtol": self.gtol,
+                   "ftol": self.ftol, "maxfun": self.max_evaluations or max(10 * self.max_iter, 100)}
+        status, message, iterations = Status.FAILED, "", 0
+        with threadpool_limits(limits=self.blas_threads):
+            try:
+                res = scipy.optimize.minimize(fun, u0, jac=True, method="L-BFGS-B", bounds=bounds,
+                                              callback=callback, options=options)
+                iterations, message = int(res.nit), str(res.message)
+                if res.status == 0:
+                    status = Status.CONVERGED
+                elif res.status == 1:
+                    status = Status.MAX_ITERATIONS
+                elif tracker.n_nonfinite:
+                    status = Status.NONFINITE
+                elif "ABNORMAL" in message.upper():
+                    status = Status.LINE_SEARCH_FAILED
+            except StopSolve as stop:
+                status, message = stop.status, stop.status.message
+                iterations = len(tracker.history) - 1
+            except KeyboardInterrupt:
+                status, message = Status.INTERRUPTED, Status.INTERRUPTED.message
+                iterations = len(tracker.history) - 1
+        return tracker.solution(status, iterations, stats={"message": message})

@@ -1,0 +1,218 @@
+"""The keyframe control problem: model, initial state, horizon, keyframes and α.
+
+    minimise_u  φ(u, Q) = ½ Σ_{n=0}^{N} ‖W_n (q_n − q*_n)‖² + ½ α Σ_{n=0}^{N−1} ‖C_n u‖²
+    subject to  q_{n+1} = f(q_n, C_n u),  q_0 = (x_0, v_0)
+
+posed as single shooting: the states are eliminated by the rollout
+(:mod:`ocp.rollout`), so φ is a function of u alone and dφ/du is CasADi's
+reverse-mode AD through the rollout, which is exactly the adjoint method
+(forward sweep storing q_n, backward sweep for q̂_n; see :mod:`ocp.adjoint`
+for the same recursion written out).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Sequence
+
+import casadi as ca
+import numpy as np
+
+from . import _checks
+from .controls import ControlMap, PerParticleForces
+from .keyframes import Keyframe
+from .objective import Parameters, keyframe_costs, objective
+from .rollout import build_rollout, check_step
+from .trajectory import Trajectory
+
+__all__ = ["KeyframeProblem"]
+
+
+def _pack_state(x, v):
+    return np.concatenate([np.asarray(x, float).ravel(), np.asarray(v, float).ravel()])
+
+
+class KeyframeProblem:
+    """A keyframe control problem for any model meeting :mod:`models.protocol`.
+
+    Parameters
+    ----------
+    model : a particle model (``n_particles``, ``dim``, ``masses``, ``n_state``,
+        ``step_function(dt)``).
+    x0, v0 : (n_particles, dim) initial positions [m] and velocities [m/s].
+    n_steps : N >= 1; states q_0 … q_N, controls u_0 … u_{N−1}.
+    dt : step size [s] > 0.
+    keyframes : non-empty sequence of :class:`ocp.Keyframe` (steps in 0..N).
+    alpha : α >= 0, the weight of the control effort.
+    u_bounds : None or (lower, upper), each a scalar or an array broadcast to
+        the shape of u (use ±inf for no bound); used by both solvers.
+    controls : the control map C (default :class:`ocp.PerParticleForces`).
+    base : the ``base`` option of ``Function.mapaccum`` (steps unrolled per
+        loop level; default 10).
+
+    Attributes
+    ----------
+    n_controls : length of the flat control vector u.
+    u_shape : shape of the control array, (n_steps, n_particles, dim) by default.
+    parameters : the numeric parameter vector p (see :mod:`ocp.objective`).
+    """
+
+    def __init__(self, model, x0, v0, n_steps: int, dt: float, keyframes: Sequence[Keyframe],
+                 alpha: float = 1e-3, u_bounds=None, controls: ControlMap | None = None,
+                 base: int = 10):
+        for attr in ("n_particles", "dim", "masses", "n_state", "step_function"):
+            if not hasattr(model, attr):
+                raise TypeError(f"model must meet the model protocol (models.protocol); it has no {attr!r}")
+        n, d = int(model.n_particles), int(model.dim)
+        masses = np.asarray(model.masses, dtype=float)
+        if masses.shape != (n,) or not np.all(np.isfinite(masses)) or np.any(masses <= 0):
+            raise ValueError(f"model.masses must be ({n},) finite and > 0 (a non-positive mass cannot be "
+                             "integrated); fix the model's mass")
+        self.model = model
+        self.n_steps = _checks.integer("n_steps", n_steps, minimum=1)
+        self.dt = _checks.real("dt", dt, positive=True)
+        self.alpha = _checks.real("alpha", alpha, nonnegative=True)
+        self.base = _checks.integer("base", base, minimum=1)
+        self.x0 = _checks.array("x0", x0, (n, d))
+        self.v0 = _checks.array("v0", v0, (n, d))
+        self.controls = PerParticleForces() if controls is None else controls
+        if not isinstance(self.controls, ControlMap):
+            raise TypeError(f"controls must be an ocp.ControlMap, got {type(self.controls).__name__}")
+        if isinstance(keyframes, Keyframe):
+            keyframes = [keyframes]
+        keyframes = tuple(keyframes or ())
+        if not keyframes:
+            raise ValueError("keyframes is empty; give at least one keyframe (e.g. ocp.StateKeyframe)")
+        for kf in keyframes:
+            if not isinstance(kf, Keyframe):
+                raise TypeError(f"keyframes must hold ocp keyframes, got {type(kf).__name__}")
+            kf.validate(model, self.n_steps)
+        self.keyframes = keyframes
+        self.u_shape = tuple(self.controls.shape(self.n_steps, n, d))
+        self.n_controls = int(np.prod(self.u_shape))
+        self.u_bounds = self._bounds(u_bounds)
+        targets = [kf.target_vector(model) for kf in keyframes]
+        self.layout = Parameters(model.n_state, tuple(t.size for t in targets))
+        self.parameters = self.layout.pack(_pack_state(self.x0, self.v0), self.alpha,
+                                           [kf.weight for kf in keyframes], targets)
+        self._build()
+
+    # ------------------------------------------------------------------ construction
+    def _bounds(self, u_bounds):
+        if u_bounds is None:
+            return None
+        if not isinstance(u_bounds, (tuple, list)) or len(u_bounds) != 2:
+            raise ValueError("u_bounds must be None or a pair (lower, upper)")
+        bounds = []
+        for name, b in zip(("lower", "upper"), u_bounds):
+            arr = np.asarray(b, dtype=float)
+            if arr.size == self.n_controls:
+                arr = arr.reshape(self.u_shape)
+            try:
+                bounds.append(np.broadcast_to(arr, self.u_shape).ravel().copy())
+            except ValueError:
+                raise ValueError(f"u_bounds {name} has shape {arr.shape}; give a scalar or an array "
+                                 f"that broadcasts to u's shape {self.u_shape}") from None
+        lo, hi = bounds
+        for name, b in (("lower", lo), ("upper", hi)):
+            if np.any(np.isnan(b)):
+                raise ValueError(f"u_bounds {name} contains NaN; use ±inf for no bound")
+        if np.any(lo > hi):
+            raise ValueError("u_bounds lower exceeds upper somewhere; give lower <= upper")
+        return lo, hi
+
+    def _build(self):
+        model, N = self.model, self.n_steps
+        n, d = model.n_particles, model.dim
+        step = model.step_function(self.dt)
+        check_step(step, model.n_state, n * d)
+        self.step = step
+        self.rollout = build_rollout(step, N, self.base)
+        u = ca.MX.sym("u", self.n_controls)
+        p = ca.MX.sym("p", self.layout.size)
+        forces = self.controls.forces(u, N, n, d)
+        q0 = p[self.layout.q0]
+        Q_all = ca.horzcat(q0, self.rollout(q0, forces))
+        effort = self.controls.effort(u, N, n, d)
+        phi = objective(Q_all, effort, p, self.layout, self.keyframes, model)
+        Qs = ca.MX.sym("Q", model.n_state, N + 1)
+        counts = ca.DM([kf.count(model) for kf in self.keyframes])
+        errors = ca.sqrt(keyframe_costs(Qs, p, self.layout, self.keyframes, model) / counts)
+        self.symbols = {"u": u, "p": p, "phi": phi, "forces": forces, "Q": Q_all}
+        self.functions = {
+            "simulate": ca.Function("simulate", [u, p], [Q_all], ["u", "p"], ["Q"]),
+            "objective": ca.Function("objective", [u, p], [phi], ["u", "p"], ["phi"]),
+            "objective_gradient": ca.Function("objective_gradient", [u, p], [phi, ca.gradient(phi, u)],
+                                              ["u", "p"], ["phi", "grad"]),
+            "keyframe_errors": ca.Function("keyframe_errors", [Qs, p], [errors], ["Q", "p"], ["errors"]),
+        }
+
+    # ------------------------------------------------------------------ helpers
+    def flat_u(self, u) -> np.ndarray:
+        """u as a flat float vector (n_controls,); accepts the shaped array too."""
+        if u is None:
+            return np.zeros(self.n_controls)
+        arr = np.asarray(u, dtype=float) if not isinstance(u, (str, bytes)) else None
+        if arr is None:
+            raise TypeError("u must be a numeric array")
+        if arr.size != self.n_controls:
+            raise ValueError(f"u has {arr.size} entries (shape {arr.shape}); expected shape "
+                             f"{self.u_shape} or a flat vector of n_controls = {self.n_controls}")
+        if arr.ndim != 1 and arr.shape != self.u_shape:
+            raise ValueError(f"u has shape {arr.shape}; expected {self.u_shape} or ({self.n_controls},)")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError("u contains NaN or inf; give finite controls")
+        return arr.ravel()
+
+    def shaped_u(self, u) -> np.ndarray:
+        """u as the shaped array ``u_shape``."""
+        return self.flat_u(u).reshape(self.u_shape)
+
+    def _like(self, g, u):
+        return g.reshape(np.shape(u)) if np.ndim(u) > 1 else g
+
+    # ------------------------------------------------------------------ evaluation
+    def simulate(self, u=None) -> Trajectory:
+        """Roll out q_0 … q_N under controls u (zeros if None)."""
+        Q = np.asarray(self.functions["simulate"](self.flat_u(u), self.parameters)).T
+        nd = self.model.n_particles * self.model.dim
+        shape = (self.n_steps + 1, self.model.n_particles, self.model.dim)
+        return Trajectory(Q[:, :nd].reshape(shape).copy(), Q[:, nd:].reshape(shape).copy(), self.dt)
+
+    def objective(self, u) -> float:
+        """φ(u) (float)."""
+        return float(self.functions["objective"](self.flat_u(u), self.parameters))
+
+    def gradient(self, u) -> np.ndarray:
+        """dφ/du by reverse-mode AD (the adjoint method), shaped like u."""
+        return self.objective_and_gradient(u)[1]
+
+    def objective_and_gradient(self, u) -> tuple[float, np.ndarray]:
+        """(φ(u), dφ/du) in one forward and one backward sweep; gradient shaped like u."""
+        f, g = self.functions["objective_gradient"](self.flat_u(u), self.parameters)
+        return float(f), self._like(np.asarray(g).ravel(), u)
+
+    def keyframe_errors(self, u=None, trajectory: Trajectory | None = None) -> np.ndarray:
+        """(K,) RMS error √(c_k / m_k) of each keyframe [m or m/s]."""
+        traj = self.simulate(u) if trajectory is None else trajectory
+        return np.asarray(self.functions["keyframe_errors"](traj.q.T, self.parameters)).ravel()
+
+    def replace(self, **changes) -> "KeyframeProblem":
+        """A copy with some constructor arguments changed (x0, v0, keyframes, alpha, …)."""
+        args = dict(model=self.model, x0=self.x0, v0=self.v0, n_steps=self.n_steps, dt=self.dt,
+                    keyframes=self.keyframes, alpha=self.alpha,
+                    u_bounds=None if self.u_bounds is None else (self.u_bounds[0].reshape(self.u_shape),
+                                                                  self.u_bounds[1].reshape(self.u_shape)),
+                    controls=self.controls, base=self.base)
+        unknown = set(changes) - set(args)
+        if unknown:
+            key = sorted(unknown)[0]
+            raise ValueError(f"replace() got unknown argument {key!r}{_checks.suggest(key, args)}")
+        args.update(changes)
+        return KeyframeProblem(**args)
+
+    def __repr__(self):
+        m = self.model
+        return (f"KeyframeProblem({type(m).__name__}: {m.n_particles} particles in {m.dim}-D, "
+                f"n_steps={self.n_steps}, dt={self.dt}, {len(self.keyframes)} keyframes, "
+                f"alpha={self.alpha}, n_controls={self.n_controls})")
