@@ -197,6 +197,15 @@ class KeyframeProblem:
         traj = self.simulate(u) if trajectory is None else trajectory
         return np.asarray(self.functions["keyframe_errors"](traj.q.T, self.parameters)).ravel()
 
+    def compile(self, **options) -> "KeyframeProblem":
+        """This problem with its functions evaluated by generated, compiled C.
+
+        See :func:`ocp.codegen.compile_problem` for the options and the cache.
+        """
+        from .codegen import compile_problem
+
+        return compile_problem(self, **options)
+
     def replace(self, **changes) -> "KeyframeProblem":
         """A copy with some constructor arguments changed (x0, v0, keyframes, alpha, …)."""
         args = dict(model=self.model, x0=self.x0, v0=self.v0, n_steps=self.n_steps, dt=self.dt,
