@@ -21,12 +21,14 @@ from . import _checks
 __all__ = ["Keyframe", "StateKeyframe", "CenterOfMassKeyframe", "ShapeKeyframe"]
 
 
-@dataclass(frozen=True)
 class Keyframe:
-    """Base class: a keyframe at ``step`` with weight ``weight`` (W_n = w·I)."""
+    """Base class: a keyframe at ``step`` with weight ``weight`` (W_n = w·I).
+
+    Subclasses are frozen dataclasses with fields ``step`` and ``weight``.
+    """
 
     step: int
-    weight: float = 1.0
+    weight: float
 
     def __post_init__(self):
         _checks.integer(f"{type(self).__name__}.step", self.step, minimum=0)
@@ -86,8 +88,10 @@ class StateKeyframe(Keyframe):
     particles : None (all) or 1-D integer indices P.
     """
 
+    step: int
     x: object = None
     v: object = None
+    weight: float = 1.0
     particles: object = None
 
     def __post_init__(self):
@@ -141,7 +145,9 @@ class CenterOfMassKeyframe(Keyframe):
     velocity : None or (dim,) v^cm* [m/s].
     """
 
+    step: int
     target: object = None
+    weight: float = 1.0
     velocity: object = None
 
     def __post_init__(self):
@@ -227,10 +233,13 @@ class ShapeKeyframe(Keyframe):
     particles : None (all) or 1-D integer indices of the agents to constrain.
     """
 
+    step: int
     polygon: object = None
+    weight: float = 1.0
     plane: object = None
     particles: object = None
     halfplanes: tuple = field(init=False, repr=False)
+    polygons: tuple = field(init=False, repr=False)
 
     def __post_init__(self):
         super().__post_init__()
@@ -242,6 +251,7 @@ class ShapeKeyframe(Keyframe):
             polys = [polys]  # a single polygon given as a list of vertices
         hp = tuple(_convex_halfplanes(f"ShapeKeyframe.polygon[{k}]", p) for k, p in enumerate(polys))
         object.__setattr__(self, "halfplanes", hp)
+        object.__setattr__(self, "polygons", tuple(np.asarray(p, float) for p in polys))
         if self.plane is not None:
             o, a1, a2 = (_checks.array("ShapeKeyframe.plane", p, (3,)) for p in self.plane)
             e1 = a1 / np.linalg.norm(a1)

@@ -1,0 +1,206 @@
+"""Pictures: trajectories with their keyframes, convergence, and animations.
+
+All functions take plain results (a :class:`ocp.Trajectory` or a
+:class:`ocp.Solution`, keyframes, optionally the model's triangle ``faces``)
+and write a file when given ``path``. They build matplotlib ``Figure`` objects
+directly (no pyplot, no global backend change), so they work on machines
+without a display and leave an interactive session's backend alone.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from .keyframes import CenterOfMassKeyframe, ShapeKeyframe, StateKeyframe
+
+__all__ = ["plot_trajectories", "plot_convergence", "plot_keyframe_errors", "animate"]
+
+
+def _xy(traj):
+    return traj.x if hasattr(traj, "x") else np.asarray(traj)
+
+
+def _draw_targets_2d(ax, keyframes):
+    for kf in keyframes:
+        if isinstance(kf, ShapeKeyframe):
+            for poly in kf.polygons:
+                closed = np.vstack([poly, poly[:1]])
+                ax.plot(closed[:, 0], closed[:, 1], "-", color="tab:red", lw=2, zorder=3)
+        elif isinstance(kf, CenterOfMassKeyframe):
+            ax.plot(*kf.target[:2], "x", color="tab:red", ms=12, mew=3, zorder=4)
+        elif isinstance(kf, StateKeyframe) and kf.x is not None:
+            ax.plot(kf.x[:, 0], kf.x[:, 1], "o", mfc="none", color="tab:red", ms=6, zorder=4)
+
+
+def _draw_keyframes_2d(ax, keyframes, x):
+    _draw_targets_2d(ax, keyframes)
+    for kf in keyframes:
+        ax.plot(x[kf.step][:, 0], x[kf.step][:, 1], ".", color="k", ms=4, zorder=5)
+
+
+def plot_trajectories(trajectory, keyframes=(), path=None, *, title=None, reference=None,
+                      faces=None, ax=None):
+    """Particle paths with keyframe targets (red) and the agents at keyframe steps (black).
+
+    trajectory : Trajectory or Solution (x of shape (n_steps+1, n_particles, dim)).
+    reference : optional second trajectory (e.g. the uncontrolled one), drawn grey.
+    faces : (n_faces, 3) triangles for cloth (3-D), drawn at the keyframe steps.
+    """
+    x = _xy(trajectory)
+    dim = x.shape[2]
+    own = ax is None
+    if own:
+        fig = Figure(figsize=(6.5, 6))
+        ax = fig.add_subplot(111, projection="3d" if dim == 3 else None)
+    else:
+        fig = ax.figure
+    if dim == 2:
+        if reference is not None:
+            r = _xy(reference)
+            ax.plot(r[:, :, 0], r[:, :, 1], "-", color="0.8", lw=0.5)
+        ax.plot(x[:, :, 0], x[:, :, 1], "-", lw=0.6, alpha=0.7)
+        ax.plot(x[0, :, 0], x[0, :, 1], "o", color="tab:green", ms=3, label="start")
+        _draw_keyframes_2d(ax, keyframes, x)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+    else:
+        steps = sorted({kf.step for kf in keyframes}) or [x.shape[0] - 1]
+        for n in steps:
+            xs = x[n]
+            if faces is not None and len(faces):
+                ax.plot_trisurf(xs[:, 0], xs[:, 1], xs[:, 2], triangles=faces, alpha=0.6,
+                                color="tab:blue", edgecolor="none")
+            else:
+                ax.scatter(xs[:, 0], xs[:, 1], xs[:, 2], s=4, color="k")
+        if faces is None or not len(faces):
+            for i in range(min(x.shape[1], 200)):
+                ax.plot(x[:, i, 0], x[:, i, 1], x[:, i, 2], "-", lw=0.5, alpha=0.6)
+        for kf in keyframes:
+            if isinstance(kf, StateKeyframe) and kf.x is not None:
+                ax.scatter(kf.x[:, 0], kf.x[:, 1], kf.x[:, 2], color="tab:red", s=10)
+            elif isinstance(kf, CenterOfMassKeyframe):
+                ax.scatter(*kf.target, color="tab:red", marker="x", s=80)
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.set_zlabel("z [m]")
+    if title:
+        ax.set_title(title)
+    if path is not None and own:
+        _save(fig, path)
+    return fig
+
+
+def plot_convergence(solutions: dict, path=None):
+    """Objective against iteration and against wall time, one line per solver."""
+    fig = Figure(figsize=(10, 4))
+    a1, a2 = fig.subplots(1, 2)
+    for name, sol in solutions.items():
+        h = np.asarray(sol.history, float)
+        a1.semilogy(np.arange(h.size), np.maximum(h, 1e-300), label=name)
+        a2.semilogy(np.asarray(sol.history_time), np.maximum(h, 1e-300), label=name)
+    a1.set_xlabel("iteration")
+    a2.set_xlabel("wall time [s]")
+    for a in (a1, a2):
+        a.set_ylabel("objective φ")
+        a.grid(True, which="both", alpha=0.3)
+        a.legend()
+    fig.tight_layout()
+    if path is not None:
+        _save(fig, path)
+    return fig
+
+
+def plot_keyframe_errors(problem, trajectories: dict, path=None):
+    """Each keyframe's error evaluated at every step, per trajectory (controlled vs not).
+
+    For keyframe k, the curve shows √(c_k(q_n)/m_k) for all n: how far the
+    system is from that keyframe over time; its target step is marked.
+    """
+    import casadi as ca
+
+    fig = Figure(figsize=(7, 4))
+    ax = fig.subplots()
+    kfs = problem.keyframes
+    err = problem.functions["keyframe_errors"]
+    for label, traj in trajectories.items():
+        Q = traj.q
+        curves = np.zeros((len(kfs), Q.shape[0]))
+        for n in range(Q.shape[0]):
+            Qn = np.repeat(Q[n][:, None], Q.shape[0], axis=1)
+            curves[:, n] = np.asarray(err(ca.DM(Qn), problem.parameters)).ravel()
+        for k, kf in enumerate(kfs):
+            line, = ax.plot(traj.times, curves[k], label=f"{label}: keyframe {k} (step {kf.step})")
+            ax.axvline(kf.step * problem.dt, color=line.get_color(), ls=":", lw=0.8)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("keyframe error [m]")
+    ax.set_yscale("symlog", linthresh=1e-3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    if path is not None:
+        _save(fig, path)
+    return fig
+
+
+def animate(trajectory, path, keyframes=(), *, faces=None, fps: int = 20, stride: int = 1,
+            reference=None, title=None):
+    """Animated GIF (or MP4 if ``path`` ends in .mp4 and ffmpeg exists) of the motion."""
+    from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter
+
+    x = _xy(trajectory)
+    dim = x.shape[2]
+    frames = list(range(0, x.shape[0], max(int(stride), 1)))
+    if frames[-1] != x.shape[0] - 1:
+        frames.append(x.shape[0] - 1)
+    fig = Figure(figsize=(5, 5))
+    ax = fig.add_subplot(111, projection="3d" if dim == 3 else None)
+    lo, hi = x.reshape(-1, dim).min(0), x.reshape(-1, dim).max(0)
+    pad = 0.1 * (hi - lo).max() + 1e-9
+
+    def draw(n):
+        ax.clear()
+        if dim == 2:
+            _draw_targets_2d(ax, keyframes)
+            if reference is not None:
+                r = _xy(reference)
+                ax.plot(r[n, :, 0], r[n, :, 1], ".", color="0.7", ms=4)
+            ax.plot(x[n, :, 0], x[n, :, 1], ".", color="tab:blue", ms=5)
+            ax.set_xlim(lo[0] - pad, hi[0] + pad)
+            ax.set_ylim(lo[1] - pad, hi[1] + pad)
+            ax.set_aspect("equal")
+        else:
+            if faces is not None and len(faces):
+                ax.plot_trisurf(x[n, :, 0], x[n, :, 1], x[n, :, 2], triangles=faces, color="tab:blue",
+                                alpha=0.7, edgecolor="none")
+            else:
+                ax.scatter(x[n, :, 0], x[n, :, 1], x[n, :, 2], s=4)
+            for kf in keyframes:
+                if isinstance(kf, StateKeyframe) and kf.x is not None:
+                    ax.scatter(kf.x[:, 0], kf.x[:, 1], kf.x[:, 2], color="tab:red", s=6)
+            ax.set_xlim(lo[0] - pad, hi[0] + pad)
+            ax.set_ylim(lo[1] - pad, hi[1] + pad)
+            ax.set_zlim(lo[2] - pad, hi[2] + pad)
+        ax.set_title(f"{title + ': ' if title else ''}step {n}")
+
+    anim = FuncAnimation(fig, draw, frames=frames)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix == ".mp4":
+        writer = FFMpegWriter(fps=fps)
+    else:
+        writer = PillowWriter(fps=fps)
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    anim.save(tmp, writer=writer)
+    tmp.replace(path)
+    return path
+
+
+def _save(fig, path):
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    fig.savefig(tmp, dpi=110)
+    tmp.replace(path)
