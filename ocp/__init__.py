@@ -9,7 +9,7 @@ simulated particle system q_{n+1} = f(q_n, u_n) hit keyframes q*_n,
 The whole public API is re-exported here.
 """
 
-from . import plotting
+from . import codegen, plotting
 from ._tracking import Iterate
 from .adjoint import adjoint_gradient
 from .controls import ControlMap, PerParticleForces
@@ -36,6 +36,7 @@ __all__ = [
     "Status",
     "Trajectory",
     "adjoint_gradient",
+    "codegen",
     "plotting",
     "solve",
 ]

@@ -145,6 +145,10 @@ class Ipopt:
     def run(self, problem, u0: np.ndarray) -> Solution:
         tracker = Tracker(problem, None, self.callback, self.verbose, self.name)
         sym = problem.symbols
+        if self.hessian == "exact":
+            # compiled code (ocp.codegen) has first derivatives only: the exact
+            # Hessian is built from the interpreted graph
+            sym = getattr(problem, "interpreted", problem).symbols
         nlp = {"x": sym["u"], "p": sym["p"], "f": sym["phi"]}
         progress = _Progress(tracker, problem.n_controls, problem.layout.size)
         opts = self.nlp_options()
