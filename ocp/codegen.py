@@ -63,6 +63,7 @@ _LINK_FLAGS = ("-fPIC", "-shared")
 _FUNCTIONS = ("simulate", "objective", "objective_gradient", "keyframe_errors")
 _LIBRARY = "keyframe_ocp"  # CodeGenerator name: prefix of the library's exported helper symbols
 _CG_OPTIONS = {"with_header": False, "main": False, "casadi_real": "double", "verbose": False}
+_UNSUPPORTED = re.compile(r"^\s*#error\s+(.*)$", re.MULTILINE)  # CasADi's marker for parts it cannot generate
 
 
 @dataclass(frozen=True)
@@ -195,8 +196,19 @@ def compile_problem(problem, *, compiler=None, flags=None, cache_dir=None):
         return _with_functions(base, {}, CompileInfo(compiled=False, flags=flags, reason=reason))
 
     t0 = time.perf_counter()
-    source = generate_source(base)
+    try:
+        source = generate_source(base)
+    except RuntimeError as exc:  # e.g. a casadi.Callback inside the model has no C code
+        source, unsupported = "", str(exc).strip().splitlines()[-1]
+    else:
+        unsupported = "; ".join(sorted(set(_UNSUPPORTED.findall(source))))
     time_generate = time.perf_counter() - t0
+    if unsupported:
+        reason = f"CasADi cannot generate C for part of this problem ({unsupported})"
+        warnings.warn(f"{reason}; code generation falls back to CasADi's virtual machine. For a cloth, "
+                      "use linear_solver='ldl' or 'qr', which can be generated.", CodegenWarning, stacklevel=2)
+        return _with_functions(base, {}, CompileInfo(compiled=False, flags=flags, reason=reason,
+                                                     time_generate=time_generate))
     folder, persistent = _cache.usable_dir(cache_dir)
     key = _cache.make_key(source, _cache.compiler_identity(tuple(argv)), flags, _cache.cpu_identity())
     entry = _cache.Entry(folder, key)
@@ -303,6 +315,10 @@ def export(problem, folder, u=None, *, name: str = "keyframe") -> dict[str, Path
     for fname in _FUNCTIONS:
         cg.add(_renamed(problem.functions[fname], f"{name}_{fname}"))
     cg.generate(str(path) + "/")
+    unsupported = sorted(set(_UNSUPPORTED.findall((path / f"{name}.c").read_text())))
+    if unsupported:
+        raise ValueError(f"CasADi cannot generate C for part of this problem ({'; '.join(unsupported)}); the "
+                         "export would not compile. For a cloth, use linear_solver='ldl' or 'qr'.")
     files = {"source": path / f"{name}.c", "header": path / f"{name}.h", "main": path / "main.c",
              "data": path / f"{name}_data.txt", "makefile": path / "Makefile", "readme": path / "README.md"}
     p = np.asarray(problem.parameters, float)
