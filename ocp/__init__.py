@@ -9,14 +9,17 @@ simulated particle system q_{n+1} = f(q_n, u_n) hit keyframes q*_n,
 The whole public API is re-exported here.
 """
 
-from . import codegen, plotting
+from . import codegen, export, plotting
 from ._tracking import Iterate
 from .adjoint import adjoint_gradient
 from .controls import ControlMap, PerParticleForces
+from .export import export_result
 from .ipopt import Ipopt
 from .keyframes import CenterOfMassKeyframe, Keyframe, ShapeKeyframe, StateKeyframe
 from .lbfgs import LBFGS
 from .problem import KeyframeProblem
+from .results import Result, load_result, save_result
+from .scenario import Scenario, load_scenario
 from .solution import Solution, Status
 from .solve import solve
 from .trajectory import Trajectory
@@ -30,13 +33,20 @@ __all__ = [
     "KeyframeProblem",
     "LBFGS",
     "PerParticleForces",
+    "Result",
+    "Scenario",
     "ShapeKeyframe",
     "Solution",
     "StateKeyframe",
     "Status",
     "Trajectory",
     "adjoint_gradient",
+    "export",
+    "export_result",
+    "load_result",
+    "load_scenario",
     "codegen",
     "plotting",
+    "save_result",
     "solve",
 ]

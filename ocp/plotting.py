@@ -16,23 +16,53 @@ from matplotlib.figure import Figure
 
 from .keyframes import CenterOfMassKeyframe, ShapeKeyframe, StateKeyframe
 
-__all__ = ["plot_trajectories", "plot_convergence", "plot_keyframe_errors", "animate"]
+__all__ = ["plot_trajectories", "plot_convergence", "plot_keyframe_errors", "animate", "save_pictures",
+           "mp4_available"]
 
 
 def _xy(traj):
     return traj.x if hasattr(traj, "x") else np.asarray(traj)
 
 
-def _draw_targets_2d(ax, keyframes):
-    for kf in keyframes:
+def _draw_targets_2d(ax, keyframes, active=None):
+    """Keyframe targets in red; with ``active`` (a keyframe index) the others are drawn faint."""
+    for k, kf in enumerate(keyframes):
+        faint = active is not None and k != active
+        color, alpha = ("tab:red", 0.25) if faint else ("tab:red", 1.0)
         if isinstance(kf, ShapeKeyframe):
             for poly in kf.polygons:
                 closed = np.vstack([poly, poly[:1]])
-                ax.plot(closed[:, 0], closed[:, 1], "-", color="tab:red", lw=2, zorder=3)
+                ax.plot(closed[:, 0], closed[:, 1], "-", color=color, lw=2, zorder=3, alpha=alpha)
         elif isinstance(kf, CenterOfMassKeyframe):
-            ax.plot(*kf.target[:2], "x", color="tab:red", ms=12, mew=3, zorder=4)
+            ax.plot(*kf.target[:2], "x", color=color, ms=12, mew=3, zorder=4, alpha=alpha)
         elif isinstance(kf, StateKeyframe) and kf.x is not None:
-            ax.plot(kf.x[:, 0], kf.x[:, 1], "o", mfc="none", color="tab:red", ms=6, zorder=4)
+            ax.plot(kf.x[:, 0], kf.x[:, 1], "o", mfc="none", color=color, ms=6, zorder=4, alpha=alpha)
+
+
+def _active_keyframe(keyframes, n):
+    """Index of the next keyframe at or after step n (the last one once all are past), or None."""
+    if not keyframes:
+        return None
+    order = sorted(range(len(keyframes)), key=lambda k: keyframes[k].step)
+    for k in order:
+        if keyframes[k].step >= n:
+            return k
+    return order[-1]
+
+
+def _draw_targets_3d(ax, keyframes, active=None):
+    for k, kf in enumerate(keyframes):
+        alpha = 0.25 if active is not None and k != active else 1.0
+        if isinstance(kf, StateKeyframe) and kf.x is not None:
+            ax.scatter(kf.x[:, 0], kf.x[:, 1], kf.x[:, 2], color="tab:red", s=8, alpha=alpha)
+        elif isinstance(kf, CenterOfMassKeyframe):
+            ax.scatter(*kf.target, color="tab:red", marker="x", s=80, alpha=alpha)
+        elif isinstance(kf, ShapeKeyframe):
+            o, e1, e2 = kf._plane()
+            for poly in kf.polygons:
+                closed = np.vstack([poly, poly[:1]])
+                pts = o[None, :] + closed[:, :1] * e1[None, :] + closed[:, 1:2] * e2[None, :]
+                ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], "-", color="tab:red", lw=2, alpha=alpha)
 
 
 def _draw_keyframes_2d(ax, keyframes, x):
@@ -79,11 +109,7 @@ def plot_trajectories(trajectory, keyframes=(), path=None, *, title=None, refere
         if faces is None or not len(faces):
             for i in range(min(x.shape[1], 200)):
                 ax.plot(x[:, i, 0], x[:, i, 1], x[:, i, 2], "-", lw=0.5, alpha=0.6)
-        for kf in keyframes:
-            if isinstance(kf, StateKeyframe) and kf.x is not None:
-                ax.scatter(kf.x[:, 0], kf.x[:, 1], kf.x[:, 2], color="tab:red", s=10)
-            elif isinstance(kf, CenterOfMassKeyframe):
-                ax.scatter(*kf.target, color="tab:red", marker="x", s=80)
+        _draw_targets_3d(ax, keyframes)
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
         ax.set_zlabel("z [m]")
@@ -146,8 +172,17 @@ def plot_keyframe_errors(problem, trajectories: dict, path=None):
 
 
 def animate(trajectory, path, keyframes=(), *, faces=None, fps: int = 20, stride: int = 1,
-            reference=None, title=None):
-    """Animated GIF (or MP4 if ``path`` ends in .mp4 and ffmpeg exists) of the motion."""
+            reference=None, title=None, dpi: int = 80, obstacles=()):
+    """Animated GIF (or MP4 if ``path`` ends in .mp4 and ffmpeg exists) of the motion.
+
+    trajectory : Trajectory, Solution or Result (x of shape (n_steps+1, n_particles, dim)).
+    keyframes : drawn in red; the next keyframe ahead of the current step is solid, the others faint.
+    faces : (n_faces, 3) triangles of a cloth (3-D).
+    fps : frames per second; stride : simulation steps per frame.
+    reference : optional second trajectory (e.g. uncontrolled), drawn grey (2-D).
+    obstacles : objects with a ``draw(ax)`` method, drawn in every frame (3-D).
+    The file is written atomically; returns its path.
+    """
     from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter
 
     x = _xy(trajectory)
@@ -155,31 +190,42 @@ def animate(trajectory, path, keyframes=(), *, faces=None, fps: int = 20, stride
     frames = list(range(0, x.shape[0], max(int(stride), 1)))
     if frames[-1] != x.shape[0] - 1:
         frames.append(x.shape[0] - 1)
+    keyframes = tuple(keyframes)
+    has_com = any(isinstance(kf, CenterOfMassKeyframe) for kf in keyframes)
     fig = Figure(figsize=(5, 5))
     ax = fig.add_subplot(111, projection="3d" if dim == 3 else None)
-    lo, hi = x.reshape(-1, dim).min(0), x.reshape(-1, dim).max(0)
+    pts = x.reshape(-1, dim)
+    if reference is not None and dim == 2:
+        pts = np.vstack([pts, _xy(reference).reshape(-1, dim)])
+    lo, hi = pts.min(0), pts.max(0)
     pad = 0.1 * (hi - lo).max() + 1e-9
 
     def draw(n):
         ax.clear()
+        active = _active_keyframe(keyframes, n)
         if dim == 2:
-            _draw_targets_2d(ax, keyframes)
+            _draw_targets_2d(ax, keyframes, active)
             if reference is not None:
                 r = _xy(reference)
                 ax.plot(r[n, :, 0], r[n, :, 1], ".", color="0.7", ms=4)
             ax.plot(x[n, :, 0], x[n, :, 1], ".", color="tab:blue", ms=5)
+            if has_com:
+                c = x[:n + 1].mean(axis=1)
+                ax.plot(c[:, 0], c[:, 1], "-", color="k", lw=1)
+                ax.plot(c[-1, 0], c[-1, 1], "+", color="k", ms=10, mew=2)
             ax.set_xlim(lo[0] - pad, hi[0] + pad)
             ax.set_ylim(lo[1] - pad, hi[1] + pad)
             ax.set_aspect("equal")
         else:
+            for obstacle in obstacles:
+                if hasattr(obstacle, "draw"):
+                    obstacle.draw(ax)
             if faces is not None and len(faces):
                 ax.plot_trisurf(x[n, :, 0], x[n, :, 1], x[n, :, 2], triangles=faces, color="tab:blue",
                                 alpha=0.7, edgecolor="none")
             else:
                 ax.scatter(x[n, :, 0], x[n, :, 1], x[n, :, 2], s=4)
-            for kf in keyframes:
-                if isinstance(kf, StateKeyframe) and kf.x is not None:
-                    ax.scatter(kf.x[:, 0], kf.x[:, 1], kf.x[:, 2], color="tab:red", s=6)
+            _draw_targets_3d(ax, keyframes, active)
             ax.set_xlim(lo[0] - pad, hi[0] + pad)
             ax.set_ylim(lo[1] - pad, hi[1] + pad)
             ax.set_zlim(lo[2] - pad, hi[2] + pad)
@@ -193,14 +239,72 @@ def animate(trajectory, path, keyframes=(), *, faces=None, fps: int = 20, stride
     else:
         writer = PillowWriter(fps=fps)
     tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    anim.save(tmp, writer=writer)
-    tmp.replace(path)
+    try:
+        anim.save(tmp, writer=writer, dpi=dpi)
+        tmp.replace(path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
     return path
+
+
+def mp4_available() -> bool:
+    """True when matplotlib can find ffmpeg to write MP4."""
+    from matplotlib.animation import writers
+
+    return writers.is_available("ffmpeg")
+
+
+def save_pictures(problem, result, folder, stem: str = "result", *, fps: float = 20,
+                  steps_per_frame: int = 1, faces=None, convergence: bool = True, mp4=None,
+                  obstacles=()) -> dict:
+    """Every picture of a solve or simulation, written into ``folder``.
+
+    problem : the :class:`ocp.KeyframeProblem` (keyframes; the uncontrolled motion).
+    result : Solution or :class:`ocp.Result` (x, v, dt; history for the convergence plot).
+    Writes ``STEM.gif`` (the motion with keyframe targets; uncontrolled motion grey in 2-D),
+    ``STEM.mp4`` (when ffmpeg exists, or ``mp4=True``), ``STEM_keyframe_errors.png``
+    (each keyframe's error over time, controlled and uncontrolled),
+    ``STEM_trajectories.png`` and, with ``convergence`` and a history,
+    ``STEM_convergence.png``. Returns {kind: path}.
+    """
+    from .trajectory import Trajectory
+
+    folder = Path(folder)
+    traj = Trajectory(np.asarray(result.x), np.asarray(result.v),
+                      float(getattr(result, "dt", problem.dt)))
+    controlled = bool(np.any(np.asarray(result.u) != 0))
+    ref = problem.simulate() if controlled else None
+    kfs = problem.keyframes
+    stride = max(int(steps_per_frame), 1)
+    out = {}
+    out["gif"] = animate(traj, folder / f"{stem}.gif", kfs, faces=faces, fps=fps, stride=stride,
+                         reference=ref if traj.x.shape[2] == 2 else None, obstacles=obstacles)
+    if mp4 if mp4 is not None else mp4_available():
+        out["mp4"] = animate(traj, folder / f"{stem}.mp4", kfs, faces=faces, fps=fps, stride=stride,
+                             reference=ref if traj.x.shape[2] == 2 else None, obstacles=obstacles)
+    curves = {"controlled": traj, "uncontrolled": ref} if controlled else {"uncontrolled": traj}
+    path = folder / f"{stem}_keyframe_errors.png"
+    plot_keyframe_errors(problem, curves, path)
+    out["keyframe errors"] = path
+    path = folder / f"{stem}_trajectories.png"
+    plot_trajectories(traj, kfs, path, reference=ref, faces=faces)
+    out["trajectories"] = path
+    history = np.asarray(getattr(result, "history", ()))
+    if convergence and history.size > 1:
+        path = folder / f"{stem}_convergence.png"
+        plot_convergence({getattr(result, "solver", "") or "solve": result}, path)
+        out["convergence"] = path
+    return out
 
 
 def _save(fig, path):
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=110)
-    tmp.replace(path)
+    try:
+        fig.savefig(tmp, dpi=110)
+        tmp.replace(path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()

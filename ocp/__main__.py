@@ -1,0 +1,7 @@
+"""``python -m ocp``: the command line (see :mod:`ocp.cli`)."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())

@@ -1,0 +1,124 @@
+"""Live progress of a solve: one line per iteration, and periodic saves.
+
+:class:`Progress` is a solver ``callback`` (it receives an :class:`ocp.Iterate`
+per iteration). Each line shows the iteration, the objective φ, the gradient's
+largest entry ‖dφ/du‖∞ (IPOPT does not report it: "-"), the largest keyframe
+error [m], the mean time per evaluation of φ (and dφ/du) and the elapsed time.
+
+The keyframe error needs one extra forward simulation. It is computed only
+while that extra work stays below ``error_budget`` (10 %) of the elapsed time,
+so a long solve is never slowed by more than that; otherwise the last value is
+shown, marked with "~".
+
+It also remembers the best iterate seen and, every ``save_every`` seconds,
+hands it to ``on_save`` so that a long solve is saved while it runs.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from typing import Callable, TextIO
+
+import numpy as np
+
+__all__ = ["Progress"]
+
+
+class Progress:
+    """Solver callback printing a line per iteration and saving the best iterate periodically.
+
+    Parameters
+    ----------
+    problem : the :class:`ocp.KeyframeProblem` being solved (for keyframe errors).
+    label : prefix of each line (e.g. the solver name).
+    quiet : print nothing (saving still happens).
+    stream : where lines go (default ``sys.stderr``).
+    max_iter : shown as "iteration/max_iter" when given.
+    save_every : seconds between calls of ``on_save``; None for never.
+    on_save : ``on_save(progress)`` with this object (``best_u``, ``history`` …).
+    error_budget : largest share of the elapsed time spent on keyframe errors.
+
+    Attributes
+    ----------
+    best_u : flat controls (n_controls,) of the lowest objective seen, or None.
+    best_objective : its φ.
+    history, history_time : objective and elapsed time [s] of every iteration seen.
+    n_saves : periodic saves made.
+    """
+
+    def __init__(self, problem, *, label: str = "", quiet: bool = False, stream: TextIO | None = None,
+                 max_iter: int | None = None, save_every: float | None = None,
+                 on_save: Callable | None = None, error_budget: float = 0.1):
+        self.problem = problem
+        self.label = label
+        self.quiet = quiet
+        self.stream = stream
+        self.max_iter = max_iter
+        self.save_every = save_every
+        self.on_save = on_save
+        self.error_budget = error_budget
+        self.best_u = None
+        self.best_objective = math.inf
+        self.history: list[float] = []
+        self.history_time: list[float] = []
+        self.n_saves = 0
+        self.last_error = math.nan
+        self._t_error = 0.0
+        self._t0 = time.perf_counter()
+        self._last_save = self._t0
+        self._header = False
+
+    # ------------------------------------------------------------------ callback
+    def __call__(self, it) -> None:
+        self.history.append(float(it.objective))
+        self.history_time.append(float(it.time))
+        if it.u is not None and np.isfinite(it.objective) and it.objective < self.best_objective:
+            self.best_objective, self.best_u = float(it.objective), np.array(it.u, float)
+        if not self.quiet:
+            self._print(it)
+        now = time.perf_counter()
+        if self.save_every is not None and self.on_save is not None and self.best_u is not None \
+                and now - self._last_save >= self.save_every:
+            self._last_save = now
+            try:
+                self.on_save(self)
+                self.n_saves += 1
+            except Exception as exc:  # a failed save must not end the solve
+                self._write(f"{self._prefix()}warning: periodic save failed: {exc}")
+
+    # ------------------------------------------------------------------ printing
+    def _prefix(self) -> str:
+        return f"[{self.label}] " if self.label else ""
+
+    def _write(self, line: str) -> None:
+        stream = self.stream if self.stream is not None else sys.stderr
+        print(line, file=stream, flush=True)
+
+    def keyframe_error(self, it) -> tuple[float, bool]:
+        """(largest keyframe error [m], fresh?) for this iterate, within the time budget."""
+        elapsed = time.perf_counter() - self._t0
+        if it.u is None:
+            return self.last_error, False
+        if self._t_error > self.error_budget * elapsed and not math.isnan(self.last_error):
+            return self.last_error, False
+        t = time.perf_counter()
+        errors = self.problem.keyframe_errors(it.u)
+        self._t_error += time.perf_counter() - t
+        self.last_error = float(np.max(errors)) if errors.size else math.nan
+        return self.last_error, True
+
+    def _print(self, it) -> None:
+        p = self._prefix()
+        width = len(str(self.max_iter)) * 2 + 1 if self.max_iter else 5
+        if not self._header:
+            self._header = True
+            self._write(f"{p}{'iter':>{width}}  {'objective':>12}  {'|grad|inf':>9}  {'kf error':>10}  "
+                        f"{'s/eval':>8}  {'elapsed':>8}")
+        err, fresh = self.keyframe_error(it)
+        count = f"{it.iteration}/{self.max_iter}" if self.max_iter else f"{it.iteration}"
+        grad = f"{it.grad_norm:9.2e}" if np.isfinite(it.grad_norm) else f"{'-':>9}"
+        kf = f"{'~' if not fresh else '':>1}{err:9.3e}" if np.isfinite(err) else f"{'-':>10}"
+        self._write(f"{p}{count:>{width}}  {it.objective:12.6e}  {grad}  {kf}  "
+                    f"{it.time_per_evaluation:8.2e}  {it.time:7.1f}s")

@@ -1,0 +1,319 @@
+"""Result files: the outcome of a solve (or a simulation) as one ``.npz`` with JSON metadata.
+
+A result file ``NAME.npz`` holds plain numeric arrays and one JSON document:
+
+========================  ===================================================
+``u``                     controls, ``problem.u_shape`` [N]
+``x``, ``v``              (n_steps+1, n_particles, dim) positions [m], velocities [m/s]
+``keyframe_errors``       (K,) RMS error of each keyframe [m or m/s]
+``history``               (n_history,) objective φ at the start and after each iteration
+``history_time``          (n_history,) wall time of each history entry [s]
+``faces`` (cloth only)    (n_faces, 3) triangle indices
+``metadata``              0-d unicode array: the JSON document below
+========================  ===================================================
+
+The JSON holds ``format`` ("keyframe-ocp-result"), ``version`` (this module's
+:data:`FORMAT_VERSION`), ``checksum`` (SHA-256 over the arrays' names, dtypes,
+shapes and bytes), the scenario (its TOML text, whether smoke sizes were used,
+and the resolved tables), dt, the solver, its status and statistics, and the
+frame settings. A copy of the JSON is written next to the npz as
+``NAME.json`` for people and other tools; the npz is the authority.
+
+Nothing is pickled: files load with ``numpy.load(..., allow_pickle=False)``.
+Every write is atomic (a temporary file in the same folder, then
+``os.replace``), so an interrupted write never leaves a broken file behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Result", "save_result", "load_result", "atomic_write", "FORMAT_VERSION"]
+
+FORMAT = "keyframe-ocp-result"
+FORMAT_VERSION = 1
+_ARRAYS = ("u", "x", "v", "keyframe_errors", "history", "history_time", "faces")
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+@contextlib.contextmanager
+def atomic_write(path, mode: str = "wb"):
+    """Open a temporary file next to ``path``; on success fsync it and rename it onto ``path``.
+
+    On any exception (including KeyboardInterrupt) the temporary file is removed
+    and ``path`` is left as it was.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        os.chmod(tmp, 0o666 & ~_umask())
+        with os.fdopen(fd, mode) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+@dataclass(frozen=True, eq=False)
+class Result:
+    """A saved solve or simulation.
+
+    Attributes
+    ----------
+    u : controls, ``problem.u_shape`` ((n_steps, n_particles, dim)) [N].
+    x, v : (n_steps+1, n_particles, dim) positions [m] and velocities [m/s] under u.
+    dt : step size [s].
+    objective : φ(u).
+    keyframe_errors : (K,) RMS error of each keyframe [m or m/s].
+    history, history_time : objective per iteration and its wall time [s].
+    status : a :class:`ocp.Status` name ("CONVERGED", "INTERRUPTED", …), "RUNNING"
+        for a periodic save during a solve, or "SIMULATED" for a plain simulation.
+    solver : solver name ("lbfgs", "ipopt", …; "" for a simulation).
+    iterations, n_evaluations : counts over all sessions (a resumed solve adds up).
+    wall_time : seconds over all sessions.
+    stats : the solver's statistics (JSON values only).
+    scenario : {"name", "text" (the TOML source), "path", "smoke", "data" (resolved tables)}.
+    output : {"fps", "steps_per_frame", "start_frame"}.
+    faces : (n_faces, 3) triangles for a mesh model, else None.
+    sessions : one entry per solve that contributed (solver, status, iterations, wall_time).
+    created : ISO time of writing.
+    """
+
+    u: np.ndarray
+    x: np.ndarray
+    v: np.ndarray
+    dt: float
+    objective: float
+    keyframe_errors: np.ndarray
+    history: np.ndarray
+    history_time: np.ndarray
+    status: str
+    solver: str
+    iterations: int
+    n_evaluations: int
+    wall_time: float
+    stats: dict = field(default_factory=dict)
+    scenario: dict = field(default_factory=dict)
+    output: dict = field(default_factory=dict)
+    faces: np.ndarray | None = None
+    sessions: tuple = ()
+    created: str = ""
+
+    @property
+    def n_steps(self) -> int:
+        return self.x.shape[0] - 1
+
+    @property
+    def complete(self) -> bool:
+        """False for a periodic save taken while the solve was still running."""
+        return self.status != "RUNNING"
+
+    @classmethod
+    def from_solution(cls, scenario, solution, previous: "Result | None" = None) -> "Result":
+        """A result from an :class:`ocp.Solution` of ``scenario.problem``.
+
+        previous : the result this solve was warm-started from; its history,
+        counts and sessions are prepended.
+        """
+        session = {"solver": solution.solver, "status": solution.status.name,
+                   "iterations": int(solution.iterations), "wall_time": float(solution.wall_time)}
+        history = np.asarray(solution.history, float)
+        history_time = np.asarray(solution.history_time, float)
+        iterations, n_eval, wall = int(solution.iterations), int(solution.n_evaluations), float(solution.wall_time)
+        sessions = (session,)
+        if previous is not None:
+            t0 = previous.history_time[-1] if previous.history_time.size else 0.0
+            history = np.concatenate([previous.history, history[1:]])
+            history_time = np.concatenate([previous.history_time, t0 + history_time[1:]])
+            iterations += previous.iterations
+            n_eval += previous.n_evaluations
+            wall += previous.wall_time
+            sessions = tuple(previous.sessions) + sessions
+        return cls(u=np.asarray(solution.u, float), x=np.asarray(solution.x, float),
+                   v=np.asarray(solution.v, float), dt=float(scenario.problem.dt),
+                   objective=float(solution.objective),
+                   keyframe_errors=np.asarray(solution.keyframe_errors, float),
+                   history=history, history_time=history_time, status=solution.status.name,
+                   solver=solution.solver, iterations=iterations, n_evaluations=n_eval,
+                   wall_time=wall, stats=_json_clean(solution.stats),
+                   scenario=scenario_record(scenario), output=output_record(scenario),
+                   faces=scenario.faces, sessions=sessions)
+
+    @classmethod
+    def from_controls(cls, scenario, u, *, status: str = "SIMULATED", solver: str = "",
+                      history=(), history_time=(), iterations: int = 0, n_evaluations: int = 0,
+                      wall_time: float = 0.0, stats=None, previous: "Result | None" = None) -> "Result":
+        """A result from controls alone: simulate ``scenario.problem`` under u (zeros if None)."""
+        problem = scenario.problem
+        u = problem.shaped_u(u)
+        traj = problem.simulate(u)
+        history = np.asarray(history, float)
+        history_time = np.asarray(history_time, float)
+        sessions = ()
+        if previous is not None:
+            t0 = previous.history_time[-1] if previous.history_time.size else 0.0
+            history = np.concatenate([previous.history, history[1:]])
+            history_time = np.concatenate([previous.history_time, t0 + history_time[1:]])
+            iterations += previous.iterations
+            n_evaluations += previous.n_evaluations
+            wall_time += previous.wall_time
+            sessions = tuple(previous.sessions)
+        return cls(u=u, x=traj.x, v=traj.v, dt=float(problem.dt), objective=problem.objective(u),
+                   keyframe_errors=problem.keyframe_errors(trajectory=traj), history=history,
+                   history_time=history_time, status=status, solver=solver,
+                   iterations=int(iterations), n_evaluations=int(n_evaluations),
+                   wall_time=float(wall_time), stats=_json_clean(stats or {}),
+                   scenario=scenario_record(scenario), output=output_record(scenario),
+                   faces=scenario.faces, sessions=sessions)
+
+    def metadata(self) -> dict:
+        """The JSON document (without the checksum)."""
+        return {
+            "format": FORMAT, "version": FORMAT_VERSION, "created": self.created,
+            "dt": self.dt, "n_steps": self.n_steps, "n_particles": int(self.x.shape[1]),
+            "dim": int(self.x.shape[2]), "u_shape": list(self.u.shape),
+            "objective": self.objective, "status": self.status, "solver": self.solver,
+            "iterations": self.iterations, "n_evaluations": self.n_evaluations,
+            "wall_time": self.wall_time, "keyframe_errors": [float(e) for e in self.keyframe_errors],
+            "stats": _json_clean(self.stats), "scenario": _json_clean(self.scenario),
+            "output": _json_clean(self.output), "sessions": _json_clean(list(self.sessions)),
+        }
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {"u": self.u, "x": self.x, "v": self.v, "keyframe_errors": self.keyframe_errors,
+               "history": self.history, "history_time": self.history_time}
+        if self.faces is not None:
+            out["faces"] = np.asarray(self.faces, dtype=np.int64)
+        return {k: np.ascontiguousarray(v) for k, v in out.items()}
+
+
+def scenario_record(scenario) -> dict:
+    """What a result keeps of its scenario: enough to rebuild the exact problem."""
+    return {"name": scenario.name, "text": scenario.text,
+            "path": None if scenario.path is None else str(scenario.path),
+            "smoke": bool(scenario.smoke), "data": scenario.data}
+
+
+def output_record(scenario) -> dict:
+    o = scenario.output
+    return {"fps": o.fps, "steps_per_frame": o.steps_per_frame, "start_frame": o.start_frame}
+
+
+def _json_clean(value):
+    """Recursively turn numpy scalars/arrays into JSON values; drop what JSON cannot hold."""
+    if isinstance(value, dict):
+        items = ((str(k), _json_clean(v)) for k, v in value.items())
+        return {k: v for k, v in items if v is not _DROP}
+    if isinstance(value, (list, tuple)):
+        return [v for v in map(_json_clean, value) if v is not _DROP]
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        v = float(value)
+        return v if np.isfinite(v) else repr(v)
+    if isinstance(value, str) or value is None:
+        return value
+    if isinstance(value, np.ndarray) and value.size <= 64:
+        return _json_clean(value.tolist())
+    return _DROP
+
+
+_DROP = object()
+
+
+def checksum(arrays: dict[str, np.ndarray]) -> str:
+    """"sha256:<hex>" over every array's name, dtype, shape and C-order bytes, in name order."""
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(name.encode())
+        h.update(a.dtype.str.encode())
+        h.update(repr(tuple(a.shape)).encode())
+        h.update(a.tobytes())
+    return "sha256:" + h.hexdigest()
+
+
+def save_result(result: Result, path) -> Path:
+    """Write ``result`` atomically to ``path`` (.npz, suffix added if missing) and a .json copy.
+
+    Returns the npz path.
+    """
+    path = Path(path)
+    if path.suffix != ".npz":
+        path = path.with_name(path.name + ".npz")
+    result = replace(result, created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
+    arrays = result.arrays()
+    meta = result.metadata()
+    meta["checksum"] = checksum(arrays)
+    text = json.dumps(meta, indent=1, allow_nan=False)
+    with atomic_write(path) as f:
+        np.savez_compressed(f, metadata=np.array(text), **arrays)
+    with atomic_write(path.with_suffix(".json"), "w") as f:
+        f.write(text)
+    return path
+
+
+def load_result(path) -> Result:
+    """Read a result file written by :func:`save_result` (never unpickles).
+
+    Raises ValueError if the file is not a result, was written by a newer
+    format version, or its checksum does not match (a damaged file).
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / "result.npz"
+    if not path.exists() and path.suffix != ".npz" and path.with_suffix(".npz").exists():
+        path = path.with_suffix(".npz")
+    if not path.exists():
+        raise FileNotFoundError(f"result file {str(path)!r} does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except (ValueError, OSError) as exc:
+        raise ValueError(f"{path}: not a readable result file ({exc})") from None
+    if "metadata" not in arrays:
+        raise ValueError(f"{path}: not a keyframe result file (no metadata)")
+    try:
+        meta = json.loads(str(arrays.pop("metadata")))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: damaged metadata ({exc})") from None
+    if meta.get("format") != FORMAT:
+        raise ValueError(f"{path}: not a keyframe result file (format {meta.get('format')!r})")
+    version = meta.get("version")
+    if not isinstance(version, int) or version > FORMAT_VERSION:
+        raise ValueError(f"{path}: result format version {version!r} is newer than this library "
+                         f"reads ({FORMAT_VERSION}); upgrade keyframe-ocp")
+    if checksum(arrays) != meta.get("checksum"):
+        raise ValueError(f"{path}: checksum mismatch; the file is damaged")
+    missing = [k for k in _ARRAYS if k != "faces" and k not in arrays]
+    if missing:
+        raise ValueError(f"{path}: result file lacks arrays {missing}")
+    return Result(u=arrays["u"], x=arrays["x"], v=arrays["v"], dt=float(meta["dt"]),
+                  objective=float(meta["objective"]), keyframe_errors=arrays["keyframe_errors"],
+                  history=arrays["history"], history_time=arrays["history_time"],
+                  status=meta["status"], solver=meta["solver"], iterations=int(meta["iterations"]),
+                  n_evaluations=int(meta["n_evaluations"]), wall_time=float(meta["wall_time"]),
+                  stats=meta.get("stats", {}), scenario=meta.get("scenario", {}),
+                  output=meta.get("output", {}), faces=arrays.get("faces"),
+                  sessions=tuple(meta.get("sessions", ())), created=meta.get("created", ""))
