@@ -259,8 +259,6 @@ def _renamed(f: ca.Function, name: str) -> ca.Function:
 
 
 def _writable_folder(folder) -> Path:
-    if not isinstance(folder, (str, Path)):
-        raise TypeError(f"folder must be a path (str or pathlib.Path), got {type(folder).__name__}")
     path = Path(folder).expanduser()
     if path.exists() and not path.is_dir():
         raise ValueError(f"export folder {str(path)!r} exists and is not a folder; give a folder path")
@@ -308,17 +306,19 @@ def export(problem, folder, u=None, *, name: str = "keyframe") -> dict[str, Path
     problem = _interpreted(problem)
     if not isinstance(name, str) or not _IDENTIFIER.match(name):
         raise ValueError(f"name must be a C identifier (letters, digits, _; not starting with a digit), got {name!r}")
-    path = _writable_folder(folder)
+    if not isinstance(folder, (str, Path)):
+        raise TypeError(f"folder must be a path (str or pathlib.Path), got {type(folder).__name__}")
     u = problem.flat_u(u)
     cg = ca.CodeGenerator(f"{name}.c", {"with_header": True, "main": False, "casadi_real": "double",
                                         "verbose": False})
     for fname in _FUNCTIONS:
         cg.add(_renamed(problem.functions[fname], f"{name}_{fname}"))
-    cg.generate(str(path) + "/")
-    unsupported = sorted(set(_UNSUPPORTED.findall((path / f"{name}.c").read_text())))
+    unsupported = sorted(set(_UNSUPPORTED.findall(cg.dump())))
     if unsupported:
         raise ValueError(f"CasADi cannot generate C for part of this problem ({'; '.join(unsupported)}); the "
                          "export would not compile. For a cloth, use linear_solver='ldl' or 'qr'.")
+    path = _writable_folder(folder)
+    cg.generate(str(path) + "/")
     files = {"source": path / f"{name}.c", "header": path / f"{name}.h", "main": path / "main.c",
              "data": path / f"{name}_data.txt", "makefile": path / "Makefile", "readme": path / "README.md"}
     p = np.asarray(problem.parameters, float)

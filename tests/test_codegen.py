@@ -56,9 +56,9 @@ def free_problem():
                                alpha=1e-2)
 
 
-def cloth_problem():
+def cloth_problem(**params):
     cloth = pytest.importorskip("models.cloth")
-    model = cloth.Cloth.grid(3, 3)
+    model = cloth.Cloth.grid(3, 3, **params)
     x0, v0 = model.initial_state()
     return ocp.KeyframeProblem(model, x0, v0, 10, 0.01, [ocp.StateKeyframe(step=10, x=x0 + 0.1)], alpha=1e-6)
 
@@ -100,7 +100,9 @@ def copy_entry(info, folder: Path):
 
 # ---------------------------------------------------------------------------- equality
 @needs_cc
-@pytest.mark.parametrize("make", [free_problem, flock_problem, cloth_problem], ids=["free", "flock", "cloth"])
+@pytest.mark.parametrize("make", [free_problem, flock_problem, cloth_problem,
+                                  lambda: cloth_problem(integrator="implicit_euler", linear_solver="ldl")],
+                         ids=["free", "flock", "cloth", "cloth-implicit"])
 def test_compiled_equals_interpreter(make):
     problem = make()
     compiled = problem.compile()
@@ -247,6 +249,18 @@ def test_missing_compiler_warns_once_and_falls_back(monkeypatch, tmp_path):
     with pytest.warns(codegen.CodegenWarning):
         sol = ocp.solve(problem, ocp.LBFGS(codegen=True, max_iter=3))
     assert np.isfinite(sol.objective)
+
+
+@needs_cc
+def test_parts_without_c_code_fall_back_with_a_warning(tmp_path):
+    problem = cloth_problem(integrator="implicit_euler", linear_solver="csparse")  # CSparse has no codegen
+    with pytest.warns(codegen.CodegenWarning, match="cannot generate C"):
+        fallback = problem.compile()
+    assert not fallback.compile_info.compiled
+    assert_same_numbers(problem, fallback, random_u(problem))
+    with pytest.raises(ValueError, match="cannot generate C"):
+        codegen.export(problem, tmp_path / "export")
+    assert not (tmp_path / "export").exists()  # nothing written
 
 
 @needs_cc
