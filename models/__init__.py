@@ -4,17 +4,26 @@ This package imports nothing from :mod:`ocp`. The protocol every model meets and
 the state layout are documented in :mod:`models.protocol`.
 """
 
+from .cloth import Cloth
 from .flock import Flock
 from .free_particles import FreeParticles
-from .integrators import symplectic_euler
+from .integrators import linearized_implicit_euler, symplectic_euler
 from .kernels import lift_pairs, safe_norm, smooth_bump
+from .obstacles import Ground, Obstacle, Plane, Sphere, Torus
 from .protocol import ParticleModel, pack_state, unpack_state
 
 __all__ = [
+    "Cloth",
     "Flock",
     "FreeParticles",
+    "Ground",
+    "Obstacle",
     "ParticleModel",
+    "Plane",
+    "Sphere",
+    "Torus",
     "lift_pairs",
+    "linearized_implicit_euler",
     "pack_state",
     "safe_norm",
     "smooth_bump",

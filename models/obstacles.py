@@ -1,0 +1,217 @@
+"""Smooth penalty obstacles: a plane (or ground), a sphere and a ring (torus).
+
+Every obstacle is a signed distance φ(x) [m], positive outside, and a penalty
+force that is differentiable everywhere (so reverse-mode AD through a contact
+is exact, and finite differences agree with it).
+
+Penalty
+-------
+With the penetration depth δ = −φ(x) [m] and the smooth ramp
+
+    ρ_ε(δ) = ½ (δ + √(δ² + ε²))          (C^∞; → δ for δ ≫ ε, → ε²/(4|δ|) for δ ≪ −ε)
+
+the penalty energy of one particle is
+
+    ψ(x) = ½ k ρ_ε(δ)²                     [J]
+
+and its force is f = −∇ψ = k ρ_ε(δ) ρ_ε'(δ) ∇φ [N], pushing along the outward
+normal. ``stiffness`` is k [N/m]: deep inside, f ≈ k δ, like a linear spring.
+``smoothing`` is ε [m]: the width over which the force switches on. At the
+surface (φ = 0) the force is k ε / 4; at a distance D ≫ ε outside it decays as
+k ε⁴ / (16 D³), so a particle 10 ε away feels 1.6e-5 k ε.
+
+An optional normal damping adds f_d = −c ρ_ε'(δ) (v·∇φ) ∇φ, with ``damping``
+c [N s/m]: the smooth contact indicator ρ_ε'(δ) ∈ (0, 1) is ≈ 1 inside and ≈ 0
+outside. There is no friction.
+
+The distances use a safe norm (:func:`models.kernels.safe_norm`), so φ and the
+force stay differentiable at the centre of a sphere, on the axis of a torus
+and on its core circle.
+
+Stability of explicit integration: a particle of mass m in contact behaves as
+a spring of stiffness ≈ k, so symplectic Euler needs dt < 2 √(m / k).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from . import _checks
+from .kernels import safe_norm
+
+__all__ = ["Obstacle", "Plane", "Ground", "Sphere", "Torus", "smooth_ramp"]
+
+
+def smooth_ramp(delta, eps: float):
+    """ρ_ε(δ) = ½ (δ + √(δ² + ε²)): a C^∞ version of max(δ, 0), with ρ_ε(0) = ε/2."""
+    return 0.5 * (delta + ca.sqrt(delta**2 + eps**2))
+
+
+@dataclass(frozen=True, kw_only=True)
+class Obstacle:
+    """Base class: a signed distance φ(x) and the smooth penalty of the module docstring.
+
+    Parameters (shared by every obstacle)
+    ----------
+    stiffness : k >= 0 [N/m], the penalty stiffness.
+    smoothing : ε > 0 [m], the width of the smooth switch-on.
+    damping : c >= 0 [N s/m], normal damping inside the contact zone.
+    """
+
+    stiffness: float = 1e3
+    smoothing: float = 5e-3
+    damping: float = 0.0
+
+    def __post_init__(self):
+        name = type(self).__name__
+        object.__setattr__(self, "stiffness",
+                           _checks.finite_float(f"{name}.stiffness", self.stiffness, nonnegative=True))
+        object.__setattr__(self, "smoothing",
+                           _checks.finite_float(f"{name}.smoothing", self.smoothing, positive=True))
+        object.__setattr__(self, "damping",
+                           _checks.finite_float(f"{name}.damping", self.damping, nonnegative=True))
+
+    # -- the one method each obstacle defines ------------------------------------------
+    def signed_distance(self, x):
+        """φ(x) [m] of one point x (3,) (CasADi SX/MX): > 0 outside, < 0 inside."""
+        raise NotImplementedError
+
+    # -- the penalty, shared ------------------------------------------------------------
+    def energy(self, x):
+        """ψ(x) = ½ k ρ_ε(−φ(x))² [J] of one point x (3,) (CasADi expression)."""
+        return 0.5 * self.stiffness * smooth_ramp(-self.signed_distance(x), self.smoothing) ** 2
+
+    def force(self, x, v):
+        """Penalty plus damping force f(x, v) (3,) [N] on one particle (CasADi SX)."""
+        phi = self.signed_distance(x)
+        normal = ca.gradient(phi, x)
+        delta = -phi
+        root = ca.sqrt(delta**2 + self.smoothing**2)
+        ramp = 0.5 * (delta + root)
+        indicator = 0.5 * (1 + delta / root)  # ρ_ε'(δ)
+        f = self.stiffness * ramp * indicator * normal
+        if self.damping > 0:
+            f = f - self.damping * indicator * ca.dot(v, normal) * normal
+        return f
+
+    def kernel(self) -> ca.Function:
+        """SX Function ``(x, v) -> (f, psi, phi)`` for one particle, each x, v, f (3,)."""
+        x, v = ca.SX.sym("x", 3), ca.SX.sym("v", 3)
+        return ca.Function(type(self).__name__.lower(), [x, v],
+                           [self.force(x, v), self.energy(x), self.signed_distance(x)],
+                           ["x", "v"], ["f", "psi", "phi"])
+
+    def distance(self, points) -> np.ndarray:
+        """Numeric φ of points (n, 3) [m] -> (n,)."""
+        P = np.atleast_2d(np.asarray(points, dtype=float))
+        if P.shape[-1] != 3:
+            raise ValueError(f"points must have shape (n, 3), got {P.shape}")
+        k = self.kernel()
+        out = k.map(P.shape[0])(P.T, np.zeros_like(P.T))
+        return np.asarray(out[2]).ravel()
+
+
+def _unit(name, value):
+    vec = _checks.vector(name, value, 3)
+    norm = np.linalg.norm(vec)
+    if norm < 1e-12:
+        raise ValueError(f"{name} must be a non-zero vector, got {tuple(vec)}")
+    return vec / norm
+
+
+@dataclass(frozen=True, kw_only=True)
+class Plane(Obstacle):
+    """The half-space below a plane: φ(x) = n·(x − p), n the unit ``normal``.
+
+    point : (3,) a point p on the plane [m].  normal : (3,) the outward normal n
+    (normalised here).  Plus the penalty parameters of :class:`Obstacle`.
+    """
+
+    point: object = (0.0, 0.0, 0.0)
+    normal: object = (0.0, 0.0, 1.0)
+
+    def __post_init__(self):
+        super().__post_init__()
+        object.__setattr__(self, "point", _checks.vector("Plane.point", self.point, 3))
+        object.__setattr__(self, "normal", _unit("Plane.normal", self.normal))
+
+    def signed_distance(self, x):
+        return ca.dot(ca.DM(self.normal), x - ca.DM(self.point))
+
+
+@dataclass(frozen=True, kw_only=True)
+class Ground(Obstacle):
+    """A horizontal ground: φ(x) = x_z − height (z is up).
+
+    height : ground level [m].  Plus the penalty parameters of :class:`Obstacle`.
+    """
+
+    height: float = 0.0
+
+    def __post_init__(self):
+        super().__post_init__()
+        object.__setattr__(self, "height", _checks.finite_float("Ground.height", self.height))
+
+    def signed_distance(self, x):
+        return x[2] - self.height
+
+
+@dataclass(frozen=True, kw_only=True)
+class Sphere(Obstacle):
+    """A solid ball: φ(x) = |x − c| − R (safe norm at the centre).
+
+    center : (3,) c [m].  radius : R > 0 [m].  Plus the penalty parameters.
+    """
+
+    center: object = (0.0, 0.0, 0.0)
+    radius: float = 0.5
+
+    def __post_init__(self):
+        super().__post_init__()
+        object.__setattr__(self, "center", _checks.vector("Sphere.center", self.center, 3))
+        object.__setattr__(self, "radius", _checks.finite_float("Sphere.radius", self.radius, positive=True))
+
+    def signed_distance(self, x):
+        return safe_norm(x - ca.DM(self.center)) - self.radius
+
+
+@dataclass(frozen=True, kw_only=True)
+class Torus(Obstacle):
+    """A solid ring: the points within ``minor_radius`` r of a circle of radius R.
+
+    With r⃗ = x − c, height h = a·r⃗ along the unit axis a and in-plane radius
+    ρ = |r⃗ − h a|, φ(x) = √((ρ − R)² + h²) − r (safe norms on the axis and on
+    the core circle).
+
+    center : (3,) c [m].  axis : (3,) a (normalised here).
+    major_radius : R > 0 [m], the radius of the core circle (the hole's
+    radius is R − r).  minor_radius : r, 0 < r < R [m], the tube radius.
+    Plus the penalty parameters of :class:`Obstacle`.
+    """
+
+    center: object = (0.0, 0.0, 0.0)
+    axis: object = (0.0, 0.0, 1.0)
+    major_radius: float = 0.3
+    minor_radius: float = 0.05
+
+    def __post_init__(self):
+        super().__post_init__()
+        object.__setattr__(self, "center", _checks.vector("Torus.center", self.center, 3))
+        object.__setattr__(self, "axis", _unit("Torus.axis", self.axis))
+        R = _checks.finite_float("Torus.major_radius", self.major_radius, positive=True)
+        r = _checks.finite_float("Torus.minor_radius", self.minor_radius, positive=True)
+        if r >= R:
+            raise ValueError(f"Torus.minor_radius ({r}) must be smaller than major_radius ({R}); "
+                             "a ring needs a hole")
+        object.__setattr__(self, "major_radius", R)
+        object.__setattr__(self, "minor_radius", r)
+
+    def signed_distance(self, x):
+        a = ca.DM(self.axis)
+        rel = x - ca.DM(self.center)
+        h = ca.dot(a, rel)
+        rho = safe_norm(rel - h * a)
+        return safe_norm(ca.vertcat(rho - self.major_radius, h)) - self.minor_radius
