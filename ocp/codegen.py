@@ -157,8 +157,9 @@ def compile_problem(problem, *, compiler=None, flags=None, cache_dir=None):
 
     Parameters
     ----------
-    problem : an :class:`ocp.KeyframeProblem` (a compiled one is recompiled from
-        its interpreted original, so options can be changed).
+    problem : an :class:`ocp.KeyframeProblem`. A compiled one is returned as it
+        is when no option is given (so ``ocp.solve(compiled, LBFGS(codegen=True))``
+        keeps its flags), else recompiled from its interpreted original.
     compiler : C compiler command, a string ("gcc", "ccache gcc") or an argv
         list; default ``$CC``, else the first of cc, gcc, clang on PATH.
     flags : optimisation flags, a string or a sequence (default
@@ -182,6 +183,8 @@ def compile_problem(problem, *, compiler=None, flags=None, cache_dir=None):
     evaluates with CasADi's virtual machine (``compile_info.compiled`` False).
     A compiler that fails on the source raises :class:`CompileError`.
     """
+    if compiler is None and flags is None and cache_dir is None and hasattr(problem, "compile_info"):
+        return problem  # already compiled (or already fallen back): keep the user's choice of options
     base = _interpreted(problem)
     for attr in ("functions", "symbols"):
         if not hasattr(base, attr):

@@ -155,7 +155,8 @@ def test_unchanged_problem_never_recompiles(tmp_path, monkeypatch):
     again = flock_problem().compile()  # a new but identical problem
     assert again.compile_info.cache_hit and again.compile_info.time_compile == 0
     assert lib.stat().st_mtime_ns == stat.st_mtime_ns and lib.stat().st_ino == stat.st_ino
-    assert again.compile().compile_info.cache_hit  # compiling a compiled problem
+    assert again.compile() is again  # a compiled problem stays as it is
+    assert again.compile(flags="-O2").compile_info.cache_hit  # recompiled from its original: a hit
     meta = json.loads(lib.with_suffix(".json").read_text())
     assert meta["key"] == first.compile_info.key and meta["library_sha256"] == _cache.sha256_file(lib)
 
