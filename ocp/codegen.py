@@ -53,11 +53,11 @@ __all__ = [
     "generate_source",
 ]
 
-#: Optimisation flags used unless ``flags`` is given. ``-O3`` and ``-march=native``
-#: measured no faster on the flock rollout (see the module's README section), and
-#: ``-march=native`` lets the compiler contract a*b+c into FMAs, which changes
-#: results in the last digits; so the default stays portable and bit-identical
-#: to the virtual machine.
+#: Optimisation flags used unless ``flags`` is given. ``-O3 -march=native`` measured
+#: no faster than ``-O2`` on φ + dφ/du of a 100-agent flock over 200 steps (124 vs
+#: 131 ms CPU, noise level) and lets the compiler contract a*b+c into FMAs, which
+#: moves results by ~1e-12 relative; ``-O1`` was ~10 % slower. So the default stays
+#: portable and bit-identical to the virtual machine.
 DEFAULT_FLAGS: tuple[str, ...] = ("-O2",)
 _LINK_FLAGS = ("-fPIC", "-shared")
 _FUNCTIONS = ("simulate", "objective", "objective_gradient", "keyframe_errors")
