@@ -57,23 +57,29 @@ class Flock:
     cohesion_strength, cohesion_radius : k_coh, R_coh.
     wander_strength, wander_length, wander_modes : A, L, K of the wander field.
     drag : c, linear drag [kg/s].
+
+    The defaults are chosen so that the flock is not chaotic over a few hundred
+    steps of dt = 0.1 s: the separation stiffness near contact, k_sep/ε², stays
+    well inside symplectic Euler's stability limit, and alignment plus drag damp
+    the gas-like scattering that makes the adjoint (and finite differences)
+    blow up exponentially backwards in time.
     """
 
     n_agents: int
     dim: int = 2
     seed: int = 0
     mass: object = 1.0
-    separation_strength: float = 2.0
+    separation_strength: float = 1.0
     separation_radius: float = 0.6
-    separation_softening: float = 0.1
-    alignment_strength: float = 1.0
+    separation_softening: float = 0.3
+    alignment_strength: float = 3.0
     alignment_radius: float = 2.0
-    cohesion_strength: float = 1.0
+    cohesion_strength: float = 0.5
     cohesion_radius: float = 6.0
     wander_strength: float = 0.3
     wander_length: float = 2.0
     wander_modes: int = 3
-    drag: float = 0.2
+    drag: float = 0.5
     masses: np.ndarray = field(init=False, repr=False)
     pairs: np.ndarray = field(init=False, repr=False)
     _wander: tuple = field(init=False, repr=False)
@@ -149,7 +155,7 @@ class Flock:
         dt = _checks.finite_float("dt", dt, positive=True)
         return symplectic_euler(self.force, self.masses, self.dim, dt)
 
-    def initial_state(self, spacing: float = 0.5, velocity=None, jitter: float = 0.1,
+    def initial_state(self, spacing: float = 0.7, velocity=None, jitter: float = 0.1,
                       center=None) -> tuple[np.ndarray, np.ndarray]:
         """A jittered square (or cubic) lattice of agents, reproducible from ``seed``.
 

@@ -47,7 +47,7 @@ class KeyframeProblem:
     u_bounds : None or (lower, upper), each a scalar or an array broadcast to
         the shape of u (use ±inf for no bound); used by both solvers.
     controls : the control map C (default :class:`ocp.PerParticleForces`).
-    base : the ``base`` option of ``Function.mapaccum`` (steps unrolled per
+    base : the ``base`` option of ``Function.mapaccum`` (>= 2; steps unrolled per
         loop level; default 10).
 
     Attributes
@@ -72,7 +72,7 @@ class KeyframeProblem:
         self.n_steps = _checks.integer("n_steps", n_steps, minimum=1)
         self.dt = _checks.real("dt", dt, positive=True)
         self.alpha = _checks.real("alpha", alpha, nonnegative=True)
-        self.base = _checks.integer("base", base, minimum=1)
+        self.base = _checks.integer("base", base, minimum=2)
         self.x0 = _checks.array("x0", x0, (n, d))
         self.v0 = _checks.array("v0", v0, (n, d))
         self.controls = PerParticleForces() if controls is None else controls

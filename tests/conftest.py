@@ -1,0 +1,39 @@
+"""Shared fixtures: small problems and a loader for the example scripts."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# Single-threaded BLAS in tests: the problems are small and the machine is shared.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+
+def load_example(name: str):
+    """Import ``examples/<name>.py`` as a module (examples are importable scripts)."""
+    path = ROOT / "examples" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"example_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def central_difference(fun, u, h=1e-6):
+    """Central finite-difference gradient of a scalar function, (f(u+h e_i) − f(u−h e_i)) / 2h."""
+    g = np.zeros_like(u)
+    for i in range(u.size):
+        e = np.zeros_like(u)
+        e[i] = h
+        g[i] = (fun(u + e) - fun(u - e)) / (2 * h)
+    return g
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(1234)
