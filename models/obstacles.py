@@ -104,6 +104,15 @@ class Obstacle:
                            [self.force(x, v), self.energy(x), self.signed_distance(x)],
                            ["x", "v"], ["f", "psi", "phi"])
 
+    def draw(self, ax, **style):
+        """Draw the obstacle's surface on a matplotlib 3-D axis (used by ``ocp.plotting.animate``)."""
+        X, Y, Z = self._surface()
+        style = {"color": "0.6", "alpha": 0.35, "linewidth": 0, **style}
+        return ax.plot_surface(X, Y, Z, **style)
+
+    def _surface(self):
+        raise NotImplementedError
+
     def distance(self, points) -> np.ndarray:
         """Numeric φ of points (n, 3) [m] -> (n,)."""
         P = np.atleast_2d(np.asarray(points, dtype=float))
@@ -141,6 +150,15 @@ class Plane(Obstacle):
     def signed_distance(self, x):
         return ca.dot(ca.DM(self.normal), x - ca.DM(self.point))
 
+    def _surface(self, extent: float = 1.0):
+        n = self.normal
+        e1 = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(n, e1)
+        s, t = np.meshgrid(np.linspace(-extent, extent, 2), np.linspace(-extent, extent, 2))
+        P = self.point[:, None, None] + e1[:, None, None] * s + e2[:, None, None] * t
+        return P[0], P[1], P[2]
+
 
 @dataclass(frozen=True, kw_only=True)
 class Ground(Obstacle):
@@ -157,6 +175,11 @@ class Ground(Obstacle):
 
     def signed_distance(self, x):
         return x[2] - self.height
+
+    def _surface(self, extent: float = 1.0, center=(0.5, 0.0)):
+        s, t = np.meshgrid(np.linspace(-extent, extent, 2) + center[0],
+                           np.linspace(-extent, extent, 2) + center[1])
+        return s, t, np.full_like(s, self.height)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -176,6 +199,12 @@ class Sphere(Obstacle):
 
     def signed_distance(self, x):
         return safe_norm(x - ca.DM(self.center)) - self.radius
+
+    def _surface(self):
+        th, ph = np.meshgrid(np.linspace(0, np.pi, 16), np.linspace(0, 2 * np.pi, 32))
+        c, R = self.center, self.radius
+        return (c[0] + R * np.sin(th) * np.cos(ph), c[1] + R * np.sin(th) * np.sin(ph),
+                c[2] + R * np.cos(th))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -215,3 +244,15 @@ class Torus(Obstacle):
         h = ca.dot(a, rel)
         rho = safe_norm(rel - h * a)
         return safe_norm(ca.vertcat(rho - self.major_radius, h)) - self.minor_radius
+
+    def _surface(self):
+        a = self.axis
+        e1 = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(a, e1)
+        th, ph = np.meshgrid(np.linspace(0, 2 * np.pi, 48), np.linspace(0, 2 * np.pi, 16))
+        radial = self.major_radius + self.minor_radius * np.cos(ph)
+        P = (self.center[:, None, None] + radial * (np.cos(th) * e1[:, None, None]
+                                                     + np.sin(th) * e2[:, None, None])
+             + self.minor_radius * np.sin(ph) * a[:, None, None])
+        return P[0], P[1], P[2]
