@@ -97,7 +97,8 @@ class Ipopt:
     callback : called with an :class:`ocp.Iterate` after each iteration.
     options : further IPOPT options, e.g. {"mu_strategy": "adaptive"}.
     blas_threads : BLAS threads during the solve.
-    codegen : evaluate through generated, compiled C.
+    codegen : evaluate through generated C, compiled once and cached (default;
+        see :class:`ocp.LBFGS`). False: CasADi's VM.
     """
 
     max_iter: int = 1000
@@ -110,7 +111,7 @@ class Ipopt:
     callback: Callable | None = None
     options: dict = field(default_factory=dict)
     blas_threads: int | None = 1
-    codegen: bool = False
+    codegen: bool = True
 
     name = "ipopt"
 

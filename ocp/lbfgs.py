@@ -36,7 +36,10 @@ class LBFGS:
     callback : called with an :class:`ocp.Iterate` after each iteration.
     blas_threads : BLAS threads during the solve (1 is much faster for L-BFGS-B's
         small dense products on a shared machine).
-    codegen : evaluate φ and dφ/du through generated, compiled C.
+    codegen : evaluate φ and dφ/du through generated C, compiled once and cached
+        (default; about 9× faster than CasADi's VM on a 100-agent flock, and the
+        ~1 s compile is paid back in a few evaluations). Without a C compiler it
+        warns once and uses the VM. False: always the VM.
     """
 
     max_iter: int = 500
@@ -48,7 +51,7 @@ class LBFGS:
     verbose: bool = False
     callback: Callable | None = None
     blas_threads: int | None = 1
-    codegen: bool = False
+    codegen: bool = True
 
     name = "lbfgs"
 

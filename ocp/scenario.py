@@ -448,36 +448,57 @@ class _FreeParticlesType(_ModelType):
 
 
 class _ClothType(_ModelType):
-    """``models.Cloth.grid(rows, cols, ...)``; obstacles as ``[[model.obstacles]]`` tables."""
+    """``models.Cloth.grid(rows, cols, ...)``; obstacles as ``[[model.obstacles]]`` tables.
+
+    Keys: the parameters of ``Cloth.grid`` (rows, cols, spacing, origin, plane,
+    pinned) and of ``Cloth`` (mass, stiffnesses, dampings, gravity, drag,
+    integrator, ...), plus ``obstacles``: tables with ``type`` = "plane",
+    "ground", "sphere" or "torus" and that obstacle's parameters.
+    """
 
     name = "cloth"
     size_keys = ("rows", "cols")
+    _STRUCTURE = ("rest_positions", "faces", "stretch_springs", "shear_springs", "bend_springs",
+                  "grid_shape")
 
     def cls(self):
-        import models
-        if not hasattr(models, "Cloth"):
-            raise ImportError("models.Cloth is not available in this version")
-        return models.Cloth
+        try:
+            from models.cloth import Cloth
+        except ImportError as exc:
+            raise ImportError(f"models.Cloth is not available ({exc})") from None
+        return Cloth
 
     def _obstacle_types(self) -> dict:
         try:
             from models import obstacles
         except ImportError:
             return {}
+        base = getattr(obstacles, "Obstacle", None)
         out = {}
         for name, obj in vars(obstacles).items():
-            if inspect.isclass(obj) and dataclasses.is_dataclass(obj) and obj.__module__ == obstacles.__name__:
+            if inspect.isclass(obj) and base is not None and issubclass(obj, base) and obj is not base:
                 out[_snake(name)] = obj
         return out
 
     def keys(self):
-        keys = _signature_params(self.cls().grid)
+        cls = self.cls()
+        keys = _signature_params(cls.grid)
+        keys += [k for k in _init_params(cls) if k not in self._STRUCTURE and k not in keys]
         if "obstacles" not in keys:
             keys.append("obstacles")
         return keys
 
     def build(self, table):
+        for key in ("rows", "cols"):
+            table.get(key, kind="int")
         params = {k: _plain(v) for k, v in table.data.items() if k not in ("type", "obstacles")}
+        if "pinned" in params and isinstance(table.data["pinned"], dict):
+            params["pinned"] = _grid_indices(_Table(table.ctx, table.data["pinned"],
+                                                    table.path + ("pinned",), ["rows", "cols"],
+                                                    "[model] pinned"),
+                                             (table.data.get("rows"), table.data.get("cols")))
+        elif isinstance(params.get("pinned"), np.ndarray):
+            params["pinned"] = params["pinned"].astype(int).tolist()
         if "obstacles" in table:
             obstacles = table.get("obstacles", kind="list")
             kinds = self._obstacle_types()
@@ -491,11 +512,13 @@ class _ClothType(_ModelType):
                 if kind not in kinds:
                     table.ctx.fail(path + ("type",), f"unknown obstacle type {kind!r}"
                                                      f"{_checks.suggest(str(kind), kinds)}")
-                sub = _Table(table.ctx, spec, path, ["type"] + _init_params(kinds[kind]))
+                sub = _Table(table.ctx, spec, path, ["type"] + _init_params(kinds[kind]),
+                             f"[[model.obstacles]] #{i + 1}")
                 built.append(_call(sub, None, kinds[kind],
                                    **{k: _plain(v) for k, v in spec.items() if k != "type"}))
             params["obstacles"] = tuple(built)
-        return _call(table, None, self.cls().grid, **params)
+        rows, cols = params.pop("rows"), params.pop("cols")
+        return _call(table, None, self.cls().grid, rows, cols, **params)
 
     def initial_keys(self):
         return ["x", "v", "offset", "velocity"]
@@ -504,9 +527,35 @@ class _ClothType(_ModelType):
         if "x" in table:
             return self._explicit(model, table)
         x = np.array(model.rest_positions, float)
-        x = x + table.array("offset", np.zeros(model.dim), ndim=1)
+        off = table.array("offset", np.zeros(model.dim), ndim=1)
+        if off.shape != (model.dim,):
+            table.fail("offset", f"[initial_state] offset must have {model.dim} entries")
         vel = table.array("velocity", np.zeros(model.dim), ndim=1)
-        return self._explicit(model, table, x=x, v=np.broadcast_to(vel, x.shape).copy())
+        if vel.shape != (model.dim,):
+            table.fail("velocity", f"[initial_state] velocity must have {model.dim} entries")
+        v = np.broadcast_to(vel, x.shape).copy()
+        pinned = np.asarray(getattr(model, "pinned", ()), dtype=int)
+        if pinned.size:
+            v[pinned] = 0.0  # pinned particles never move
+        return self._explicit(model, table, x=x + off, v=v)
+
+
+def _grid_indices(sub: "_Table", shape) -> np.ndarray:
+    """Row-major indices i·cols + j of the grid rows × cols picked by ``{rows = [...], cols = [...]}``."""
+    rows_n, cols_n = shape
+    picked = []
+    for key, size in (("rows", rows_n), ("cols", cols_n)):
+        vals = sub.get(key, None, "list")
+        if vals is None:
+            picked.append(np.arange(size))
+            continue
+        if not vals or not all(isinstance(i, int) and not isinstance(i, bool) for i in vals):
+            sub.fail(key, f"{sub.what} {key} must be a non-empty list of integers")
+        if min(vals) < -size or max(vals) >= size:
+            sub.fail(key, f"{sub.what} {key} holds an index outside -{size}..{size - 1}")
+        picked.append(np.mod(np.array(vals, dtype=int), size))
+    rows, cols = picked
+    return np.array([r * cols_n + c for r in rows for c in cols], dtype=int)
 
 
 def _snake(name: str) -> str:
@@ -558,26 +607,11 @@ def _selection(table: _Table, model) -> np.ndarray | None:
     if isinstance(spec, dict):
         sub = _Table(table.ctx, spec, table.path + ("particles",), ["rows", "cols"],
                      f"{table.what} particles")
-        rows_n, cols_n = getattr(model, "rows", None), getattr(model, "cols", None)
-        if rows_n is None or cols_n is None:
+        shape = getattr(model, "grid_shape", None)
+        if shape is None:
             table.fail("particles", f"{table.what} particles = {{rows, cols}} needs a grid model "
-                                    f"(cloth); this model is not a grid")
-        picked = []
-        for key, size in (("rows", rows_n), ("cols", cols_n)):
-            vals = sub.get(key, None, "list")
-            if vals is None:
-                picked.append(np.arange(size))
-                continue
-            if not vals or not all(isinstance(i, int) and not isinstance(i, bool) for i in vals):
-                sub.fail(key, f"{sub.what} {key} must be a non-empty list of integers")
-            if min(vals) < -size or max(vals) >= size:
-                sub.fail(key, f"{sub.what} {key} holds an index outside -{size}..{size - 1}")
-            picked.append(np.mod(np.array(vals, dtype=int), size))
-        index = getattr(model, "index", None)
-        rows, cols = picked
-        if callable(index):
-            return np.array([int(index(r, c)) for r in rows for c in cols])
-        return np.array([r * cols_n + c for r in rows for c in cols])
+                                    "(a cloth made by Cloth.grid)")
+        return _grid_indices(sub, shape)
     table.fail("particles", f"{table.what} particles must be \"all\", a list of indices or a table")
 
 
