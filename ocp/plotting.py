@@ -50,6 +50,22 @@ def _active_keyframe(keyframes, n):
     return order[-1]
 
 
+def _draw_obstacles(ax, obstacles, lo, hi):
+    """Obstacles with a ``draw(ax, ...)`` method; planes get a patch covering the data bounds."""
+    center = 0.5 * (np.asarray(lo) + np.asarray(hi))
+    extent = 0.6 * float(np.max(np.asarray(hi) - np.asarray(lo))) + 1e-9
+    for ob in obstacles or ():
+        if not hasattr(ob, "draw"):
+            continue
+        if hasattr(ob, "normal") or hasattr(ob, "height"):
+            try:
+                ob.draw(ax, extent=extent, center=center)
+                continue
+            except TypeError:
+                pass
+        ob.draw(ax)
+
+
 def _draw_targets_3d(ax, keyframes, active=None):
     for k, kf in enumerate(keyframes):
         alpha = 0.25 if active is not None and k != active else 1.0
@@ -72,12 +88,14 @@ def _draw_keyframes_2d(ax, keyframes, x):
 
 
 def plot_trajectories(trajectory, keyframes=(), path=None, *, title=None, reference=None,
-                      faces=None, ax=None):
+                      faces=None, ax=None, obstacles=()):
     """Particle paths with keyframe targets (red) and the agents at keyframe steps (black).
 
-    trajectory : Trajectory or Solution (x of shape (n_steps+1, n_particles, dim)).
+    trajectory : Trajectory, Solution or Result (x of shape (n_steps+1, n_particles, dim)).
     reference : optional second trajectory (e.g. the uncontrolled one), drawn grey.
-    faces : (n_faces, 3) triangles for cloth (3-D), drawn at the keyframe steps.
+    faces : (n_faces, 3) triangles for cloth (3-D), drawn at the start (faint) and
+        at the keyframe steps.
+    obstacles : 3-D obstacles with a ``draw(ax)`` method (e.g. :mod:`models.obstacles`).
     """
     x = _xy(trajectory)
     dim = x.shape[2]
@@ -99,6 +117,11 @@ def plot_trajectories(trajectory, keyframes=(), path=None, *, title=None, refere
         ax.set_ylabel("y [m]")
     else:
         steps = sorted({kf.step for kf in keyframes}) or [x.shape[0] - 1]
+        pts = x.reshape(-1, 3)
+        _draw_obstacles(ax, obstacles, pts.min(0), pts.max(0))
+        if faces is not None and len(faces) and 0 not in steps:
+            ax.plot_trisurf(x[0, :, 0], x[0, :, 1], x[0, :, 2], triangles=faces, alpha=0.25,
+                            color="tab:green", edgecolor="none")
         for n in steps:
             xs = x[n]
             if faces is not None and len(faces):
@@ -192,13 +215,23 @@ def animate(trajectory, path, keyframes=(), *, faces=None, fps: int = 20, stride
         frames.append(x.shape[0] - 1)
     keyframes = tuple(keyframes)
     has_com = any(isinstance(kf, CenterOfMassKeyframe) for kf in keyframes)
-    fig = Figure(figsize=(5, 5))
-    ax = fig.add_subplot(111, projection="3d" if dim == 3 else None)
     pts = x.reshape(-1, dim)
     if reference is not None and dim == 2:
         pts = np.vstack([pts, _xy(reference).reshape(-1, dim)])
+    if dim == 2:
+        targets = [np.asarray(p) for kf in keyframes if isinstance(kf, ShapeKeyframe) for p in kf.polygons]
+        targets += [np.asarray(kf.target)[None, :2] for kf in keyframes
+                    if isinstance(kf, CenterOfMassKeyframe)]
+        if targets:
+            pts = np.vstack([pts] + targets)
     lo, hi = pts.min(0), pts.max(0)
     pad = 0.1 * (hi - lo).max() + 1e-9
+    if dim == 2:
+        aspect = float(np.clip((hi[0] - lo[0] + 2 * pad) / (hi[1] - lo[1] + 2 * pad), 0.6, 2.0))
+        fig = Figure(figsize=(4.0 * aspect + 0.6, 4.4) if aspect >= 1 else (4.6, 4.0 / aspect))
+    else:
+        fig = Figure(figsize=(5, 5))
+    ax = fig.add_subplot(111, projection="3d" if dim == 3 else None)
 
     def draw(n):
         ax.clear()
@@ -217,9 +250,7 @@ def animate(trajectory, path, keyframes=(), *, faces=None, fps: int = 20, stride
             ax.set_ylim(lo[1] - pad, hi[1] + pad)
             ax.set_aspect("equal")
         else:
-            for obstacle in obstacles:
-                if hasattr(obstacle, "draw"):
-                    obstacle.draw(ax)
+            _draw_obstacles(ax, obstacles, lo, hi)
             if faces is not None and len(faces):
                 ax.plot_trisurf(x[n, :, 0], x[n, :, 1], x[n, :, 2], triangles=faces, color="tab:blue",
                                 alpha=0.7, edgecolor="none")
@@ -288,7 +319,8 @@ def save_pictures(problem, result, folder, stem: str = "result", *, fps: float =
     plot_keyframe_errors(problem, curves, path)
     out["keyframe errors"] = path
     path = folder / f"{stem}_trajectories.png"
-    plot_trajectories(traj, kfs, path, reference=ref, faces=faces)
+    plot_trajectories(traj, kfs, path, reference=ref if traj.x.shape[2] == 2 else None, faces=faces,
+                      obstacles=obstacles)
     out["trajectories"] = path
     history = np.asarray(getattr(result, "history", ()))
     if convergence and history.size > 1:
