@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import signal
 import sys
 import time
@@ -51,6 +52,30 @@ def _hold_interrupts():
         signal.signal(signal.SIGINT, old)
     if seen:
         raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def _watch_interrupts():
+    """Note Ctrl-C during a solve (list of signals seen) while still raising KeyboardInterrupt.
+
+    Some solvers turn the KeyboardInterrupt into a failure status (IPOPT inside
+    CasADi does); the command line still knows the user stopped the solve.
+    """
+    seen: list[int] = []
+
+    def handler(signum, frame):
+        seen.append(signum)
+        raise KeyboardInterrupt
+
+    try:
+        old = signal.signal(signal.SIGINT, handler)
+    except ValueError:  # not the main thread
+        yield seen
+        return
+    try:
+        yield seen
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 def _scenario_from_result(result):
@@ -104,7 +129,8 @@ def _solve(scenario, solver_name: str, args, result_path: Path, *, u0=None, prev
         _say(f"{scenario.name}: solving {problem!r} with {solver_name} "
              f"(Ctrl-C stops and saves the best iterate)", file=sys.stderr)
     try:
-        solution = solve(problem, solver, u0=u0)
+        with _watch_interrupts() as stopped:
+            solution = solve(problem, solver, u0=u0)
     except KeyboardInterrupt:
         # Interrupted outside the solver's own handling (e.g. while it finished up).
         if progress.best_u is None:
@@ -119,8 +145,12 @@ def _solve(scenario, solver_name: str, args, result_path: Path, *, u0=None, prev
         return result, True
     with _hold_interrupts() as seen:
         result = Result.from_solution(scenario, solution, previous=previous)
+        if stopped and result.status != "INTERRUPTED":
+            sessions = result.sessions[:-1] + (dict(result.sessions[-1], status="INTERRUPTED"),)
+            result = dataclasses.replace(result, status="INTERRUPTED", sessions=sessions,
+                                         stats=dict(result.stats, solver_status=result.status))
         save_result(result, result_path)
-    return result, solution.status.name == "INTERRUPTED" or bool(seen)
+    return result, bool(stopped) or result.status == "INTERRUPTED" or bool(seen)
 
 
 def _pictures(scenario, result, out: Path, stem: str, *, convergence: bool) -> dict:

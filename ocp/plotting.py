@@ -17,7 +17,7 @@ from matplotlib.figure import Figure
 from .keyframes import CenterOfMassKeyframe, ShapeKeyframe, StateKeyframe
 
 __all__ = ["plot_trajectories", "plot_convergence", "plot_keyframe_errors", "animate", "save_pictures",
-           "mp4_available"]
+           "mp4_available", "ffmpeg_path"]
 
 
 def _xy(traj):
@@ -25,18 +25,25 @@ def _xy(traj):
 
 
 def _draw_targets_2d(ax, keyframes, active=None):
-    """Keyframe targets in red; with ``active`` (a keyframe index) the others are drawn faint."""
+    """Keyframe targets in red; with ``active`` (a keyframe index) the others are drawn faint.
+
+    Returns [(keyframe index, artist)] so that an animation can change the emphasis.
+    """
+    artists = []
     for k, kf in enumerate(keyframes):
-        faint = active is not None and k != active
-        color, alpha = ("tab:red", 0.25) if faint else ("tab:red", 1.0)
+        alpha = 0.25 if active is not None and k != active else 1.0
         if isinstance(kf, ShapeKeyframe):
             for poly in kf.polygons:
                 closed = np.vstack([poly, poly[:1]])
-                ax.plot(closed[:, 0], closed[:, 1], "-", color=color, lw=2, zorder=3, alpha=alpha)
+                artists += [(k, a) for a in ax.plot(closed[:, 0], closed[:, 1], "-", color="tab:red",
+                                                    lw=2, zorder=3, alpha=alpha)]
         elif isinstance(kf, CenterOfMassKeyframe):
-            ax.plot(*kf.target[:2], "x", color=color, ms=12, mew=3, zorder=4, alpha=alpha)
+            artists += [(k, a) for a in ax.plot(*kf.target[:2], "x", color="tab:red", ms=12, mew=3,
+                                                zorder=4, alpha=alpha)]
         elif isinstance(kf, StateKeyframe) and kf.x is not None:
-            ax.plot(kf.x[:, 0], kf.x[:, 1], "o", mfc="none", color=color, ms=6, zorder=4, alpha=alpha)
+            artists += [(k, a) for a in ax.plot(kf.x[:, 0], kf.x[:, 1], "o", mfc="none", color="tab:red",
+                                                ms=6, zorder=4, alpha=alpha)]
+    return artists
 
 
 def _active_keyframe(keyframes, n):
@@ -67,18 +74,23 @@ def _draw_obstacles(ax, obstacles, lo, hi):
 
 
 def _draw_targets_3d(ax, keyframes, active=None):
+    """3-D keyframe targets; returns [(keyframe index, artist)] like :func:`_draw_targets_2d`."""
+    artists = []
     for k, kf in enumerate(keyframes):
         alpha = 0.25 if active is not None and k != active else 1.0
         if isinstance(kf, StateKeyframe) and kf.x is not None:
-            ax.scatter(kf.x[:, 0], kf.x[:, 1], kf.x[:, 2], color="tab:red", s=8, alpha=alpha)
+            artists.append((k, ax.scatter(kf.x[:, 0], kf.x[:, 1], kf.x[:, 2], color="tab:red", s=8,
+                                          alpha=alpha)))
         elif isinstance(kf, CenterOfMassKeyframe):
-            ax.scatter(*kf.target, color="tab:red", marker="x", s=80, alpha=alpha)
+            artists.append((k, ax.scatter(*kf.target, color="tab:red", marker="x", s=80, alpha=alpha)))
         elif isinstance(kf, ShapeKeyframe):
             o, e1, e2 = kf._plane()
             for poly in kf.polygons:
                 closed = np.vstack([poly, poly[:1]])
                 pts = o[None, :] + closed[:, :1] * e1[None, :] + closed[:, 1:2] * e2[None, :]
-                ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], "-", color="tab:red", lw=2, alpha=alpha)
+                artists += [(k, a) for a in ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], "-", color="tab:red",
+                                                    lw=2, alpha=alpha)]
+    return artists
 
 
 def _draw_keyframes_2d(ax, keyframes, x):
@@ -233,45 +245,71 @@ def animate(trajectory, path, keyframes=(), *, faces=None, fps: int = 20, stride
         fig = Figure(figsize=(5, 5))
     ax = fig.add_subplot(111, projection="3d" if dim == 3 else None)
 
+    # Static parts are drawn once; each frame only moves the particles (fast to render).
+    if dim == 2:
+        targets = _draw_targets_2d(ax, keyframes)
+        ref_pts = ax.plot([], [], ".", color="0.7", ms=4)[0] if reference is not None else None
+        pts_2d = ax.plot([], [], ".", color="tab:blue", ms=5)[0]
+        com_line = ax.plot([], [], "-", color="k", lw=1)[0] if has_com else None
+        com_mark = ax.plot([], [], "+", color="k", ms=10, mew=2)[0] if has_com else None
+        com = x.mean(axis=1)
+        ax.set_xlim(lo[0] - pad, hi[0] + pad)
+        ax.set_ylim(lo[1] - pad, hi[1] + pad)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+    else:
+        _draw_obstacles(ax, obstacles, lo, hi)
+        targets = _draw_targets_3d(ax, keyframes)
+        ax.set_xlim(lo[0] - pad, hi[0] + pad)
+        ax.set_ylim(lo[1] - pad, hi[1] + pad)
+        ax.set_zlim(lo[2] - pad, hi[2] + pad)
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.set_zlabel("z [m]")
+    moving = []
+
     def draw(n):
-        ax.clear()
         active = _active_keyframe(keyframes, n)
+        for k, artist in targets:
+            artist.set_alpha(1.0 if active is None or k == active else 0.25)
         if dim == 2:
-            _draw_targets_2d(ax, keyframes, active)
-            if reference is not None:
+            if ref_pts is not None:
                 r = _xy(reference)
-                ax.plot(r[n, :, 0], r[n, :, 1], ".", color="0.7", ms=4)
-            ax.plot(x[n, :, 0], x[n, :, 1], ".", color="tab:blue", ms=5)
+                ref_pts.set_data(r[n, :, 0], r[n, :, 1])
+            pts_2d.set_data(x[n, :, 0], x[n, :, 1])
             if has_com:
-                c = x[:n + 1].mean(axis=1)
-                ax.plot(c[:, 0], c[:, 1], "-", color="k", lw=1)
-                ax.plot(c[-1, 0], c[-1, 1], "+", color="k", ms=10, mew=2)
-            ax.set_xlim(lo[0] - pad, hi[0] + pad)
-            ax.set_ylim(lo[1] - pad, hi[1] + pad)
-            ax.set_aspect("equal")
+                com_line.set_data(com[:n + 1, 0], com[:n + 1, 1])
+                com_mark.set_data([com[n, 0]], [com[n, 1]])
         else:
-            _draw_obstacles(ax, obstacles, lo, hi)
+            while moving:
+                moving.pop().remove()
             if faces is not None and len(faces):
-                ax.plot_trisurf(x[n, :, 0], x[n, :, 1], x[n, :, 2], triangles=faces, color="tab:blue",
-                                alpha=0.7, edgecolor="none")
+                moving.append(ax.plot_trisurf(x[n, :, 0], x[n, :, 1], x[n, :, 2], triangles=faces,
+                                              color="tab:blue", alpha=0.7, edgecolor="none"))
             else:
-                ax.scatter(x[n, :, 0], x[n, :, 1], x[n, :, 2], s=4)
-            _draw_targets_3d(ax, keyframes, active)
-            ax.set_xlim(lo[0] - pad, hi[0] + pad)
-            ax.set_ylim(lo[1] - pad, hi[1] + pad)
-            ax.set_zlim(lo[2] - pad, hi[2] + pad)
+                moving.append(ax.scatter(x[n, :, 0], x[n, :, 1], x[n, :, 2], s=4, color="tab:blue"))
         ax.set_title(f"{title + ': ' if title else ''}step {n}")
+        return []
 
     anim = FuncAnimation(fig, draw, frames=frames)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    if path.suffix == ".mp4":
-        writer = FFMpegWriter(fps=fps)
-    else:
-        writer = PillowWriter(fps=fps)
     tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
     try:
-        anim.save(tmp, writer=writer, dpi=dpi)
+        if path.suffix == ".mp4":
+            import matplotlib
+
+            exe = ffmpeg_path()
+            if exe is None:
+                raise RuntimeError("writing MP4 needs ffmpeg: install it (or pip install imageio-ffmpeg)")
+            with matplotlib.rc_context({"animation.ffmpeg_path": exe}):
+                # yuv420p plays everywhere; it needs even frame sizes, which -vf makes sure of
+                writer = FFMpegWriter(fps=fps, codec="h264", extra_args=[
+                    "-pix_fmt", "yuv420p", "-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2"])
+                anim.save(tmp, writer=writer, dpi=dpi)
+        else:
+            anim.save(tmp, writer=PillowWriter(fps=fps), dpi=dpi)
         tmp.replace(path)
     finally:
         if tmp.exists():
@@ -279,11 +317,31 @@ def animate(trajectory, path, keyframes=(), *, faces=None, fps: int = 20, stride
     return path
 
 
-def mp4_available() -> bool:
-    """True when matplotlib can find ffmpeg to write MP4."""
-    from matplotlib.animation import writers
+def ffmpeg_path() -> str | None:
+    """The ffmpeg executable for MP4: ``ffmpeg`` on PATH (or matplotlib's
+    ``animation.ffmpeg_path``), else the one shipped by the optional
+    ``imageio-ffmpeg`` package, else None."""
+    import shutil
 
-    return writers.is_available("ffmpeg")
+    import matplotlib
+
+    configured = matplotlib.rcParams.get("animation.ffmpeg_path", "ffmpeg")
+    found = shutil.which(configured)
+    if found:
+        return found
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        return None
+    try:
+        return imageio_ffmpeg.get_ffmpeg_exe()
+    except (RuntimeError, OSError):
+        return None
+
+
+def mp4_available() -> bool:
+    """True when an ffmpeg executable exists, so :func:`animate` can write MP4."""
+    return ffmpeg_path() is not None
 
 
 def save_pictures(problem, result, folder, stem: str = "result", *, fps: float = 20,

@@ -66,6 +66,7 @@ class Progress:
         self.n_saves = 0
         self.last_error = math.nan
         self._t_error = 0.0
+        self._last_cost = math.inf
         self._t0 = time.perf_counter()
         self._last_save = self._t0
         self._header = False
@@ -101,17 +102,19 @@ class Progress:
         elapsed = time.perf_counter() - self._t0
         if it.u is None:
             return self.last_error, False
-        if self._t_error > self.error_budget * elapsed and not math.isnan(self.last_error):
+        cheap = self._last_cost < 2e-3  # [s]: always worth it
+        if not cheap and self._t_error > self.error_budget * elapsed and not math.isnan(self.last_error):
             return self.last_error, False
         t = time.perf_counter()
         errors = self.problem.keyframe_errors(it.u)
-        self._t_error += time.perf_counter() - t
+        self._last_cost = time.perf_counter() - t
+        self._t_error += self._last_cost
         self.last_error = float(np.max(errors)) if errors.size else math.nan
         return self.last_error, True
 
     def _print(self, it) -> None:
         p = self._prefix()
-        width = len(str(self.max_iter)) * 2 + 1 if self.max_iter else 5
+        width = max(len(str(self.max_iter)) * 2 + 1 if self.max_iter else 5, 4)
         if not self._header:
             self._header = True
             self._write(f"{p}{'iter':>{width}}  {'objective':>12}  {'|grad|inf':>9}  {'kf error':>10}  "
