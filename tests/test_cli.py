@@ -1,0 +1,307 @@
+"""The command line, run for real: ``python -m ocp ...`` in subprocesses with OCP_SMOKE=1."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image, ImageSequence, ImageStat
+
+import ocp
+from ocp import cli
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = ROOT / "examples" / "scenarios"
+COMMANDS = ["run", "compare", "simulate", "export", "codegen", "resume"]
+
+
+def _env(**extra):
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env["OCP_SMOKE"] = "1"
+    env["MPLBACKEND"] = "Agg"
+    env.update(extra)
+    return env
+
+
+def keyframe(*args, cwd, timeout=120, check=True):
+    """Run ``python -m ocp ARGS`` and return the CompletedProcess."""
+    proc = subprocess.run([sys.executable, "-m", "ocp", *map(str, args)], cwd=cwd, env=_env(),
+                          capture_output=True, text=True, timeout=timeout)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"exit {proc.returncode}\nstdout:\n{proc.stdout}\nstderr:\n{proc.stderr}")
+    assert "Traceback" not in proc.stderr, proc.stderr
+    return proc
+
+
+def _has_cloth() -> bool:
+    try:
+        from models.cloth import Cloth  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _scenario(name):
+    if name.startswith("cloth") and not _has_cloth():
+        pytest.skip("models.Cloth is not available")
+    return SCENARIOS / f"{name}.toml"
+
+
+def assert_picture(path: Path):
+    """The file exists, decodes, and is not blank (pixel variance > 0 in some frame)."""
+    assert path.exists() and path.stat().st_size > 0, path
+    with Image.open(path) as im:
+        im.load()
+        variances = [max(ImageStat.Stat(frame.convert("RGB")).var) for frame in ImageSequence.Iterator(im)]
+    assert max(variances) > 0, path
+    return len(variances)
+
+
+@pytest.fixture(scope="module")
+def solved(tmp_path_factory):
+    """One smoke solve of flock_path (no pictures), shared by simulate/export/resume tests."""
+    out = tmp_path_factory.mktemp("solved")
+    keyframe("run", SCENARIOS / "flock_path.toml", "--out", out, "--no-pictures", "--quiet", cwd=out)
+    return out / "result.npz"
+
+
+# ---------------------------------------------------------------------------- help
+@pytest.mark.parametrize("command", COMMANDS)
+def test_every_command_help_shows_an_example(command, capsys):
+    with pytest.raises(SystemExit) as info:
+        cli.main([command, "--help"])
+    assert info.value.code == 0
+    text = capsys.readouterr().out
+    assert "example" in text and f"python -m ocp {command}" in text
+
+
+def test_module_entry_point_help(tmp_path):
+    proc = keyframe("--help", cwd=tmp_path)
+    for command in COMMANDS:
+        assert command in proc.stdout
+    assert "exit codes" in proc.stdout
+
+
+@pytest.mark.skipif(shutil.which("keyframe") is None, reason="console script not installed (pip install -e .)")
+def test_console_script(tmp_path):
+    proc = subprocess.run(["keyframe", "export", "--help"], cwd=tmp_path, env=_env(),
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and "--format" in proc.stdout
+
+
+# ---------------------------------------------------------------------------- run
+@pytest.mark.parametrize("name", ["flock_path", "flock_shapes", "cloth_ring", "cloth_free_edge"])
+def test_run_every_shipped_scenario_in_smoke_size(name, tmp_path):
+    path = _scenario(name)
+    t = time.perf_counter()
+    proc = keyframe("run", path, "--out", tmp_path, "--no-pictures", cwd=tmp_path)
+    assert time.perf_counter() - t < 60  # smoke sizes run in seconds
+    result = ocp.load_result(tmp_path / "result.npz")
+    assert result.scenario["smoke"] is True
+    assert result.status in ("CONVERGED", "MAX_ITERATIONS", "LINE_SEARCH_FAILED")
+    assert np.all(np.isfinite(result.u)) and result.objective < result.history[0]
+    assert (tmp_path / "result.json").exists()
+    assert "iter" in proc.stderr and "objective" in proc.stderr  # live progress
+    assert "result:" in proc.stdout
+
+
+@pytest.mark.parametrize("name", ["flock_path", "cloth_ring"])
+def test_run_writes_pictures(name, tmp_path):
+    keyframe("run", _scenario(name), "--out", tmp_path, "--quiet", cwd=tmp_path)
+    frames = assert_picture(tmp_path / "result.gif")
+    assert frames > 5
+    for png in ("result_keyframe_errors.png", "result_convergence.png", "result_trajectories.png"):
+        assert_picture(tmp_path / png)
+    if ocp.plotting.mp4_available():
+        data = (tmp_path / "result.mp4").read_bytes()
+        assert data[4:8] == b"ftyp" and len(data) > 1000
+    else:
+        assert not (tmp_path / "result.mp4").exists()
+
+
+def test_quiet_turns_progress_off(tmp_path):
+    proc = keyframe("run", SCENARIOS / "flock_shapes.toml", "--out", tmp_path, "--no-pictures",
+                    "--quiet", "--solver", "ipopt", "--max-iter", "3", cwd=tmp_path)
+    assert proc.stderr.strip() == ""
+    result = ocp.load_result(tmp_path / "result.npz")
+    assert result.solver == "ipopt" and result.iterations <= 3
+
+
+def test_errors_are_one_message_and_exit_1(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text((SCENARIOS / "flock_path.toml").read_text().replace("alpha =", "alpah ="))
+    proc = keyframe("run", bad, cwd=tmp_path, check=False)
+    assert proc.returncode == 1
+    line = next(i for i, text in enumerate(bad.read_text().splitlines(), 1) if "alpah" in text)
+    assert f"bad.toml, line {line}: unknown key 'alpah'" in proc.stderr
+    assert "did you mean 'alpha'" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    proc = keyframe("export", tmp_path / "missing.npz", "--format", "pc2", cwd=tmp_path, check=False)
+    assert proc.returncode == 1 and "does not exist" in proc.stderr
+    proc = keyframe("run", bad, "--solver", cwd=tmp_path, check=False)
+    assert proc.returncode == 2  # argparse usage error
+
+
+# ---------------------------------------------------------------------------- compare
+def test_compare_prints_a_table_and_writes_a_convergence_plot(tmp_path):
+    proc = keyframe("compare", SCENARIOS / "flock_shapes.toml", "--out", tmp_path, "--quiet",
+                    "--max-iter", 5, cwd=tmp_path)
+    lines = proc.stdout.splitlines()
+    header = lines[0].split()
+    for column in ("solver", "iterations", "evaluations", "wall", "objective", "keyframe"):
+        assert column in header
+    solvers = ocp.scenario.available_solvers()
+    rows = {line.split()[0]: line.split() for line in lines[2:2 + len(solvers)]}
+    assert set(rows) == set(solvers)
+    for name in solvers:
+        result = ocp.load_result(tmp_path / "compare" / f"{name}.npz")
+        assert result.solver == name and result.iterations <= 5
+        assert int(rows[name][2]) == result.iterations
+        assert float(rows[name][5]) == pytest.approx(result.objective, rel=1e-5)
+    assert_picture(tmp_path / "compare" / "convergence.png")
+
+
+# ---------------------------------------------------------------------------- simulate
+def test_simulate_without_and_with_controls(tmp_path, solved):
+    free = keyframe("simulate", SCENARIOS / "flock_path.toml", "--out", tmp_path / "free", cwd=tmp_path)
+    assert "no control" in free.stdout
+    uncontrolled = ocp.load_result(tmp_path / "free" / "simulation.npz")
+    assert uncontrolled.status == "SIMULATED" and not np.any(uncontrolled.u)
+    assert_picture(tmp_path / "free" / "simulation.gif")
+    assert_picture(tmp_path / "free" / "simulation_keyframe_errors.png")
+
+    keyframe("simulate", solved, "--out", tmp_path / "again", "--no-pictures", cwd=tmp_path)
+    keyframe("simulate", SCENARIOS / "flock_path.toml", "--controls", solved, "--out", tmp_path / "ctl",
+             "--no-pictures", cwd=tmp_path)
+    saved = ocp.load_result(solved)
+    for folder in ("again", "ctl"):
+        replay = ocp.load_result(tmp_path / folder / "simulation.npz")
+        np.testing.assert_allclose(replay.x, saved.x, atol=1e-12)
+        assert replay.objective == pytest.approx(saved.objective, rel=1e-9)
+    assert uncontrolled.objective > saved.objective
+
+
+def test_simulate_refuses_controls_of_another_size(tmp_path, solved):
+    proc = keyframe("simulate", SCENARIOS / "flock_shapes.toml", "--controls", solved, "--no-pictures",
+                    cwd=tmp_path)
+    assert proc.returncode == 0  # same smoke sizes: fine
+    other = tmp_path / "big.toml"
+    other.write_text((SCENARIOS / "flock_path.toml").read_text().replace("n_agents = 16", "n_agents = 9"))
+    proc = keyframe("simulate", other, "--controls", solved, "--no-pictures", cwd=tmp_path, check=False)
+    assert proc.returncode == 1 and "have shape" in proc.stderr
+
+
+# ---------------------------------------------------------------------------- export
+def test_export_every_format(tmp_path, solved):
+    result = ocp.load_result(solved)
+    for fmt in ("pc2", "mdd", "npz"):
+        proc = keyframe("export", solved, "--format", fmt, "--fps", 24, "--out", tmp_path, cwd=tmp_path)
+        path = tmp_path / f"flock_path.{fmt}"
+        assert path.exists() and str(path) in proc.stdout
+    assert (tmp_path / "flock_path.pc2").read_bytes()[:12] == b"POINTCACHE2\0"
+    keyframe("export", solved, "--format", "obj", "--steps-per-frame", 10, "--out", tmp_path, cwd=tmp_path)
+    objs = sorted((tmp_path / "flock_path_obj").glob("*.obj"))
+    assert len(objs) == result.n_steps // 10 + 1
+
+
+# ---------------------------------------------------------------------------- resume
+def test_resume_continues_from_saved_controls(tmp_path, solved):
+    copy = tmp_path / "result.npz"
+    shutil.copy(solved, copy)
+    before = ocp.load_result(copy)
+    proc = keyframe("resume", copy, "--max-iter", 5, "--no-pictures", cwd=tmp_path)
+    assert "resuming" in proc.stderr
+    after = ocp.load_result(copy)
+    assert after.iterations > before.iterations
+    assert after.history.size > before.history.size
+    np.testing.assert_array_equal(after.history[:before.history.size], before.history)
+    assert after.objective <= before.objective + 1e-12
+    assert len(after.sessions) == 2
+
+
+# ---------------------------------------------------------------------------- codegen
+def test_codegen_writes_standalone_c(tmp_path):
+    pytest.importorskip("ocp.codegen")
+    proc = keyframe("codegen", SCENARIOS / "flock_path.toml", tmp_path / "c", cwd=tmp_path)
+    assert "keyframe.c" in proc.stdout
+    assert (tmp_path / "c" / "keyframe.c").stat().st_size > 0
+    assert (tmp_path / "c" / "keyframe.h").exists()
+
+
+# ---------------------------------------------------------------------------- Ctrl-C and periodic saves
+LONG = """\
+name = "long"
+n_steps = 60
+dt = 0.1
+[model]
+type = "flock"
+n_agents = 30
+[initial_state]
+velocity = [0.5, 0.0]
+[[keyframes]]
+type = "shape"
+step = 30
+rectangles = [[4.0, 0.0, 3.0, 3.0]]
+[[keyframes]]
+type = "shape"
+step = 60
+rectangles = [[4.0, 5.0, 5.0, 1.5], [4.0, 5.0, 1.5, 5.0]]
+[solver]
+max_iter = 1000000
+[solver.lbfgs]
+gtol = 0.0
+ftol = 0.0
+[solver.ipopt]
+tol = 1e-30
+"""
+
+
+@pytest.mark.parametrize("solver", ["lbfgs", "ipopt"])
+def test_ctrl_c_saves_the_best_iterate(tmp_path, solver):
+    scenario = tmp_path / "long.toml"
+    scenario.write_text(LONG)
+    proc = subprocess.Popen([sys.executable, "-m", "ocp", "run", str(scenario), "--solver", solver,
+                             "--out", str(tmp_path), "--no-pictures", "--save-every", "0.2"],
+                            cwd=tmp_path, env=_env(OCP_SMOKE="0"), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
+    reader.start()
+    result_path = tmp_path / "result.npz"
+    deadline = time.monotonic() + 90
+    periodic = None
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            iterations = [l for l in lines if l.startswith(f"[{solver}]") and l.split()[1][0].isdigit()]
+            if len(iterations) >= 5 and result_path.exists():
+                periodic = ocp.load_result(result_path)
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, "the solve ended before it could be interrupted"
+        assert periodic is not None, "no periodic save appeared:\n" + "".join(lines)
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    reader.join(timeout=5)
+    err = "".join(lines)
+    assert periodic.status == "RUNNING" and not periodic.complete
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    assert "INTERRUPTED" in out
+    final = ocp.load_result(result_path)
+    assert final.status == "INTERRUPTED" and final.solver == solver
+    assert np.all(np.isfinite(final.u)) and np.any(final.u != 0)
+    assert final.objective < final.history[0]
+    assert final.objective <= periodic.objective + 1e-12
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary files left

@@ -1,0 +1,321 @@
+"""Scenario files: the shipped experiments load, sizes and smoke overrides apply, and every
+mistake gives one ValueError naming the file, the line and the key (with a suggestion)."""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import ocp
+from ocp import scenario as sc
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "examples" / "scenarios"
+SHIPPED = ["flock_path", "flock_shapes", "cloth_ring", "cloth_free_edge"]
+
+
+def _has_cloth() -> bool:
+    try:
+        from models.cloth import Cloth  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _shipped(name):
+    if name.startswith("cloth") and not _has_cloth():
+        pytest.skip("models.Cloth is not available")
+    return SCENARIOS / f"{name}.toml"
+
+
+FLOCK = """\
+name = "tiny"
+n_steps = 10
+dt = 0.1
+alpha = 1e-3
+
+[model]
+type = "flock"
+n_agents = 4
+
+[initial_state]
+velocity = [0.5, 0.0]
+
+[[keyframes]]
+type = "center_of_mass"
+step = 5
+target = [1.0, 0.0]
+
+[[keyframes]]
+type = "shape"
+step = 10
+weight = 2.0
+rectangles = [[1.0, 0.0, 1.0, 1.0]]
+
+[solver]
+name = "lbfgs"
+max_iter = 7
+
+[solver.lbfgs]
+gtol = 1e-6
+
+[solver.ipopt]
+tol = 1e-5
+
+[output]
+fps = 12
+steps_per_frame = 2
+
+[smoke]
+n_agents = 3
+n_steps = 4
+max_iter = 2
+"""
+
+
+def _error(text, match=None) -> str:
+    with pytest.raises(ValueError) as info:
+        sc.scenario_from_text(text, source="bad.toml", smoke=False)
+    msg = str(info.value)
+    if match is not None:
+        assert re.search(match, msg), msg
+    return msg
+
+
+def _line_of(text: str, needle: str, occurrence: int = 1) -> int:
+    seen = 0
+    for i, line in enumerate(text.splitlines(), start=1):
+        if needle in line:
+            seen += 1
+            if seen == occurrence:
+                return i
+    raise AssertionError(f"{needle!r} not in text")
+
+
+# ---------------------------------------------------------------------------- shipped files
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_scenarios_load_full_and_smoke(name):
+    path = _shipped(name)
+    full = ocp.load_scenario(path, smoke=False)
+    smoke = ocp.load_scenario(path, smoke=True)
+    assert full.name == smoke.name == name
+    assert smoke.problem.n_controls < full.problem.n_controls / 3
+    assert smoke.problem.n_steps < full.problem.n_steps
+    assert len(full.problem.keyframes) == len(smoke.problem.keyframes) >= 1
+    # keyframes keep their place in the horizon
+    for kf_full, kf_smoke in zip(full.problem.keyframes, smoke.problem.keyframes):
+        frac_full = kf_full.step / full.problem.n_steps
+        frac_smoke = kf_smoke.step / smoke.problem.n_steps
+        assert abs(frac_full - frac_smoke) <= 1.0 / smoke.problem.n_steps
+    assert smoke.solver().max_iter <= 50
+    assert full.output.fps > 0 and full.output.steps_per_frame >= 1
+
+
+def test_environment_variable_selects_smoke(monkeypatch):
+    monkeypatch.setenv("OCP_SMOKE", "1")
+    assert ocp.load_scenario(SCENARIOS / "flock_path.toml").smoke
+    monkeypatch.setenv("OCP_SMOKE", "0")
+    assert not ocp.load_scenario(SCENARIOS / "flock_path.toml").smoke
+
+
+def test_flock_scenarios_mirror_the_seed():
+    path = ocp.load_scenario(SCENARIOS / "flock_path.toml", smoke=False)
+    assert path.model.n_agents == 100
+    kfs = path.problem.keyframes
+    assert len(kfs) >= 3 and all(isinstance(k, ocp.CenterOfMassKeyframe) for k in kfs)
+    targets = np.array([k.target for k in kfs])
+    assert np.ptp(targets[:, 1]) > 1.0  # the path curves
+    shapes = ocp.load_scenario(SCENARIOS / "flock_shapes.toml", smoke=False)
+    assert shapes.model.n_agents == 100
+    square, cross = shapes.problem.keyframes
+    assert isinstance(square, ocp.ShapeKeyframe) and len(square.polygons) == 1
+    assert isinstance(cross, ocp.ShapeKeyframe) and len(cross.polygons) == 2  # union of two rectangles
+    assert square.step < cross.step
+
+
+def test_cloth_free_edge_selects_the_bottom_row():
+    s = ocp.load_scenario(_shipped("cloth_free_edge"), smoke=True)
+    rows, cols = s.model.grid_shape
+    for kf in s.problem.keyframes:
+        assert kf.selection(s.model) == list(range((rows - 1) * cols, rows * cols))
+        assert kf.x.shape == (cols, 3)
+    assert sorted(np.asarray(s.model.pinned).tolist()) == list(range(cols))  # pinned = {rows = [0]}
+    assert s.faces is not None and s.faces.shape[1] == 3
+
+
+def test_cloth_ring_builds_obstacles():
+    s = ocp.load_scenario(_shipped("cloth_ring"), smoke=True)
+    kinds = sorted(type(o).__name__ for o in s.model.obstacles)
+    assert kinds == ["Ground", "Torus"]
+    shape = s.problem.keyframes[-1]
+    assert isinstance(shape, ocp.ShapeKeyframe) and len(shape.polygons[0]) == 32
+
+
+# ---------------------------------------------------------------------------- building
+def test_tables_become_model_problem_solver_and_output():
+    s = sc.scenario_from_text(FLOCK, smoke=False)
+    p = s.problem
+    assert (p.n_steps, p.dt, p.alpha) == (10, 0.1, 1e-3)
+    assert p.model.n_agents == 4
+    np.testing.assert_allclose(p.v0.mean(axis=0), [0.5, 0.0], atol=0.1)
+    com, shape = p.keyframes
+    np.testing.assert_allclose(com.target, [1.0, 0.0])
+    assert shape.weight == 2.0 and shape.step == 10
+    lbfgs = s.solver()
+    assert isinstance(lbfgs, ocp.LBFGS) and lbfgs.max_iter == 7 and lbfgs.gtol == 1e-6
+    ipopt = s.solver("ipopt")
+    assert isinstance(ipopt, ocp.Ipopt) and ipopt.max_iter == 7 and ipopt.tol == 1e-5
+    assert s.solver("ipopt", max_iter=3).max_iter == 3
+    assert s.output == sc.Output(fps=12.0, steps_per_frame=2, start_frame=1.0)
+
+
+def test_smoke_overrides_sizes_and_scales_steps():
+    s = sc.scenario_from_text(FLOCK, smoke=True)
+    assert s.model.n_agents == 3 and s.problem.n_steps == 4
+    assert [k.step for k in s.problem.keyframes] == [2, 4]
+    assert s.solver().max_iter == 2 and s.solver("ipopt").max_iter == 2
+
+
+def test_defaults_fps_is_real_time():
+    text = FLOCK.replace("fps = 12\n", "")
+    s = sc.scenario_from_text(text, smoke=False)
+    assert s.output.fps == pytest.approx(1.0 / (0.1 * 2))
+
+
+def test_state_keyframe_targets_path_offset_and_broadcast():
+    text = """\
+n_steps = 4
+dt = 0.1
+[model]
+type = "free_particles"
+n_particles = 3
+[initial_state]
+x = [[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]
+v = [0.0, 1.0]
+[[keyframes]]
+type = "state"
+step = 2
+particles = [0, -1]
+offset = [0.0, 1.0]
+[[keyframes]]
+type = "state"
+time = 0.4
+path = [[0.0, 0.0], [0.0, 2.0]]
+v = [0.0, 0.0]
+[[keyframes]]
+type = "state"
+step = 1
+x = [5.0, 5.0]
+"""
+    s = sc.scenario_from_text(text, smoke=False)
+    np.testing.assert_allclose(s.problem.v0, [[0, 1]] * 3)
+    off, path, point = s.problem.keyframes
+    assert off.selection(s.model) == [0, 2]
+    np.testing.assert_allclose(off.x, [[0.0, 1.0], [2.0, 1.0]])
+    assert path.step == 4
+    np.testing.assert_allclose(path.x, [[0, 0], [0, 1], [0, 2]])
+    np.testing.assert_allclose(path.v, np.zeros((3, 2)))
+    np.testing.assert_allclose(point.x, [[5, 5]] * 3)
+
+
+def test_registered_solver_is_offered(monkeypatch):
+    monkeypatch.setitem(sc.SOLVERS, "lbfgs-short", sc.SolverEntry(
+        "lbfgs-short", lambda **kw: ocp.LBFGS(**{**kw, "history": 3}),
+        frozenset({"max_iter", "time_limit", "callback"})))
+    assert "lbfgs-short" in sc.available_solvers()
+    s = sc.scenario_from_text(FLOCK + '\n', smoke=False)
+    assert s.solver("lbfgs-short").history == 3
+    text = FLOCK.replace('name = "lbfgs"', 'name = "lbfgs-short"')
+    assert sc.scenario_from_text(text, smoke=False).solver().max_iter == 7
+
+
+# ---------------------------------------------------------------------------- errors
+@pytest.mark.parametrize("old, new, key, valid", [
+    ("alpha = 1e-3", "alpah = 1e-3", "alpah", "alpha"),
+    ("n_agents = 4", "n_agnets = 4", "n_agnets", "n_agents"),
+    ("weight = 2.0", "wieght = 2.0", "wieght", "weight"),
+    ("gtol = 1e-6", "gtoll = 1e-6", "gtoll", "gtol"),
+    ("tol = 1e-5", "tool = 1e-5", "tool", "tol"),
+    ("steps_per_frame = 2", "step_per_frame = 2", "step_per_frame", "steps_per_frame"),
+    ("max_iter = 2\n", "max_iters = 2\n", "max_iters", "max_iter"),
+    ("[initial_state]\nvelocity", "[initial_state]\nvelocty", "velocty", "velocity"),
+])
+def test_unknown_key_names_key_line_and_suggestion(old, new, key, valid):
+    text = FLOCK.replace(old, new, 1)
+    assert text != FLOCK
+    msg = _error(text)
+    assert f"unknown key {key!r}" in msg
+    assert f"line {_line_of(text, key)}" in msg
+    assert f"did you mean {valid!r}" in msg
+    assert msg.startswith("bad.toml, line ")
+
+
+def test_unknown_key_in_second_keyframe_points_at_that_table():
+    text = FLOCK.replace("weight = 2.0", "weight = 2.0\ncolour = 1")
+    msg = _error(text, r"unknown key 'colour' in \[\[keyframes\]\] #2")
+    assert f"line {_line_of(text, 'colour')}" in msg
+
+
+def test_same_key_in_two_tables_is_located_in_the_right_one():
+    # 'step' appears in both keyframes; a wrong value in the second must point at the second.
+    text = FLOCK.replace("step = 10", "step = 99")
+    msg = _error(text, "outside 0..n_steps")
+    assert f"line {_line_of(text, 'step = 99')}" in msg
+
+
+def test_inline_table_key_is_located():
+    text = FLOCK.replace('velocity = [0.5, 0.0]', 'velocity = [0.5, 0.0]').replace(
+        "step = 5\n", "step = 5\nparticles = { rowz = [0] }\n", 1)
+    text = text.replace('type = "center_of_mass"\nstep = 5', 'type = "shape"\nstep = 5')
+    text = text.replace("target = [1.0, 0.0]\n", "rectangles = [[0.0, 0.0, 1.0, 1.0]]\n", 1)
+    msg = _error(text, r"unknown key 'rowz'.*did you mean 'rows'")
+    assert f"line {_line_of(text, 'rowz')}" in msg
+
+
+def test_malformed_toml_gives_line():
+    text = FLOCK.replace("dt = 0.1", "dt = = 0.1")
+    msg = _error(text, "malformed TOML")
+    assert f"line {_line_of(text, 'dt = = 0.1')}" in msg
+    assert "dt = = 0.1" in msg  # the offending line is quoted
+
+
+def test_one_error_only_even_with_several_mistakes():
+    text = FLOCK.replace("alpha", "alpah").replace("n_agents", "n_agnets")
+    msg = _error(text)
+    assert msg.count("unknown key") == 1
+
+
+@pytest.mark.parametrize("old, new, match", [
+    ('type = "flock"', 'type = "flok"', r"unknown model type 'flok'; did you mean 'flock'"),
+    ('type = "shape"', 'type = "shap"', r"unknown keyframe type 'shap'; did you mean 'shape'"),
+    ('name = "lbfgs"', 'name = "lbgfs"', r"unknown solver 'lbgfs'; did you mean 'lbfgs'"),
+    ("n_steps = 10", 'n_steps = "ten"', r"n_steps must be an integer"),
+    ("n_agents = 4", "n_agents = 0", r"n_agents must be >= 1"),
+    ("target = [1.0, 0.0]", "target = [1.0, 0.0, 2.0]", r"expected \(2,\)"),
+    ("step = 5", "step = 5\ntime = 0.5", r"exactly one of step .* or time"),
+    ("gtol = 1e-6", "gtol = -1.0", r"LBFGS.gtol must be >= 0"),
+    ("fps = 12", "fps = 0", r"fps must be > 0"),
+])
+def test_bad_values_are_located(old, new, match):
+    text = FLOCK.replace(old, new, 1)
+    msg = _error(text, match)
+    assert re.match(r"bad\.toml, line \d+: ", msg), msg
+
+
+def test_missing_required_keys():
+    _error(FLOCK.replace("n_steps = 10\n", ""), r"needs the key 'n_steps'")
+    _error(FLOCK.replace('type = "flock"\n', ""), r"\[model\] needs type")
+
+
+def test_missing_file():
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        ocp.load_scenario("no/such/file.toml")
+
+
+def test_scenario_is_frozen():
+    s = sc.scenario_from_text(FLOCK, smoke=False)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        s.name = "x"
