@@ -35,8 +35,8 @@ def build(smoke: bool = False):
     scale = np.sqrt(n_agents / 100)  # shapes sized for the flock
     flock = models.Flock(n_agents, dim=2, seed=0)
     x0, v0 = flock.initial_state(velocity=(0.5, 0.0))
-    square = rectangle(4.0, 0.0, 7.0 * scale, 7.0 * scale)
-    arm, width = 9.0 * scale, 3.0 * scale
+    square = rectangle(4.0, 0.0, 8.4 * scale, 8.4 * scale)
+    arm, width = 10.8 * scale, 3.6 * scale
     cross = [rectangle(4.0, 6.0, arm, width), rectangle(4.0, 6.0, width, arm)]
     keyframes = [
         ocp.ShapeKeyframe(n_steps // 2, square, weight=1.0),

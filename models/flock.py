@@ -69,8 +69,8 @@ class Flock:
     dim: int = 2
     seed: int = 0
     mass: object = 1.0
-    separation_strength: float = 1.0
-    separation_radius: float = 0.6
+    separation_strength: float = 2.0
+    separation_radius: float = 1.0
     separation_softening: float = 0.3
     alignment_strength: float = 3.0
     alignment_radius: float = 2.0
