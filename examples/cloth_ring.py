@@ -5,8 +5,9 @@
 # is dropped from above and beside a ring (a torus). Left alone it falls past
 # the ring to the ground. Controlled by the smallest per-particle forces u_n, it
 # lands in the ring instead: a first keyframe puts its centre of mass above the
-# ring while it falls, and at the last keyframe its centre of mass sits below
-# the ring's plane, nearly at rest, with its middle hanging down through the hole.
+# ring while it falls, and at the last keyframe the cloth lies on the ring with
+# its middle hanging down through the hole. The ring's contact has a viscous
+# friction, so the cloth grips the ring instead of sliding through it.
 #
 # The cloth uses the linearized implicit Euler step (Baraff & Witkin 1998) at
 # dt = 0.01 s, far beyond the explicit limit of its light particles; CasADi
@@ -31,34 +32,39 @@ RING_CENTER = np.array([0.0, 0.0, 0.5])  # [m]
 
 
 def build(smoke: bool = False):
-    """The problem and the uncontrolled motion's model. Smoke: 6×6 cloth, 60 steps."""
-    n, n_steps = (6, 60) if smoke else (14, 100)
-    above = n_steps // 4  # the first keyframe's step, during the fall
-    width = 0.5  # [m]
-    ring = models.Torus(center=RING_CENTER, axis=(0, 0, 1), major_radius=0.16, minor_radius=0.04,
-                        stiffness=200.0, smoothing=0.004, damping=0.02)
-    ground = models.Ground(height=0.0, stiffness=200.0, smoothing=0.004, damping=0.02)
+    """The problem, the cloth and its obstacles. Smoke: 10×10 cloth, 60 steps; full: 14×14, 100."""
+    n, n_steps = (10, 60) if smoke else (14, 100)
+    dt, above = 0.01, 25        # the first keyframe at t = 0.25 s, during the fall
+    width = 0.5                 # [m]
+    m = 0.3 / n**2              # particle mass [kg]: 0.3 kg in all
+    # contact: ω = √(k/m) = 173 /s, light normal damping, viscous friction (the cloth grips the ring)
+    contact = dict(stiffness=3e4 * m, smoothing=0.004, damping=20.0 * m)
+    ring = models.Torus(center=RING_CENTER, axis=(0, 0, 1), major_radius=0.16, minor_radius=0.05,
+                        friction=100.0 * m, **contact)
+    ground = models.Ground(height=0.0, friction=20.0 * m, **contact)
     cloth = models.Cloth.grid(
         n, n, spacing=width / (n - 1), plane="xy", pinned=(),
-        origin=(0.5 - width / 2, width / 2, 1.0),     # centre (0.5, 0, 1.0): beside the ring
-        mass=0.3 / n**2,                               # 0.3 kg in all [kg]
-        stretch_stiffness=60.0, shear_stiffness=20.0, bend_stiffness=2.0,   # [N/m]
+        origin=(0.5 - width / 2, width / 2, 0.9),     # centre (0.5, 0, 0.9): beside the ring
+        mass=m,
+        stretch_stiffness=10.0, shear_stiffness=3.0, bend_stiffness=0.3,    # [N/m]
         stretch_damping=0.02, shear_damping=0.02, bend_damping=0.005,       # [N s/m]
-        drag=0.3 / n**2 * 0.5,                         # air drag: 0.5 /s relative to the mass
+        drag=0.5 * m,                                  # air drag [kg/s]: 0.5 /s relative to the mass
         obstacles=(ring, ground), integrator="implicit_euler")
     x0, v0 = cloth.initial_state()
-    middle = [cloth.index(i, j) for i in (n // 2 - 1, n // 2) for j in (n // 2 - 1, n // 2)]
-    t = above * 0.01
+    t1 = above * dt
+    k = n // 2
+    middle = [cloth.index(i, j) for i in (k - 1, k) for j in (k - 1, k)]
     keyframes = [
-        # falling freely, but above the ring
-        ocp.CenterOfMassKeyframe(step=above, target=(0.0, 0.0, 1.0 - 0.5 * 9.81 * t**2)),
-        # the centre of mass below the ring's plane, at rest: the cloth hangs in the ring
-        ocp.CenterOfMassKeyframe(step=n_steps, target=RING_CENTER - [0, 0, 0.12], velocity=(0, 0, 0),
-                                 weight=4.0),
-        # its middle hangs down through the hole
-        ocp.StateKeyframe(step=n_steps, x=np.tile(RING_CENTER - [0, 0, 0.22], (4, 1)), particles=middle),
+        # still falling freely, but straight down above the ring
+        ocp.CenterOfMassKeyframe(step=above, target=(0.0, 0.0, 0.9 - 0.5 * 9.81 * t1**2),
+                                 velocity=(0.0, 0.0, -9.81 * t1)),
+        # in the ring at the end: the centre of mass on the ring ...
+        ocp.CenterOfMassKeyframe(step=n_steps, target=RING_CENTER - [0, 0, 0.03]),
+        # ... and the middle of the cloth hanging down through the hole
+        ocp.StateKeyframe(step=n_steps, x=x0[middle] - x0[middle].mean(axis=0) + RING_CENTER - [0, 0, 0.12],
+                          particles=middle),
     ]
-    problem = ocp.KeyframeProblem(cloth, x0, v0, n_steps, 0.01, keyframes, alpha=1e-4)
+    problem = ocp.KeyframeProblem(cloth, x0, v0, n_steps, dt, keyframes, alpha=1e-4)
     return problem, cloth, (ring, ground)
 
 
@@ -67,7 +73,7 @@ def draw_cloth(ax, x, cloth, obstacles, title, limits):
         if isinstance(ob, models.Ground):
             ob.draw(ax, color="0.85", alpha=0.3, extent=0.45, center=(0.17, 0.0))
         else:
-            ob.draw(ax, color="tab:orange", alpha=0.45)
+            ob.draw(ax, color="tab:orange", alpha=0.3)
     ax.plot_trisurf(x[:, 0], x[:, 1], x[:, 2], triangles=cloth.faces, color="tab:blue", alpha=0.8,
                     edgecolor="none")
     (x_lo, x_hi), (y_lo, y_hi), (z_lo, z_hi) = limits
@@ -75,7 +81,7 @@ def draw_cloth(ax, x, cloth, obstacles, title, limits):
     ax.set_ylim(y_lo, y_hi)
     ax.set_zlim(z_lo, z_hi)
     ax.set_box_aspect((x_hi - x_lo, y_hi - y_lo, z_hi - z_lo))
-    ax.view_init(elev=18, azim=-60)
+    ax.view_init(elev=10, azim=-60)
     ax.set_title(title, fontsize=9)
     ax.set_xticks([])
     ax.set_yticks([])
@@ -121,22 +127,28 @@ def pictures(problem, cloth, obstacles, uncontrolled, sol, out: Path) -> list[Pa
 def main(smoke: bool = False, out: str | Path = "out/cloth_ring", solver=None) -> dict:
     """Solve, print iterations / wall time / keyframe errors, write pictures; return the figures.
 
+    Two stages: first only the keyframe during the fall (a nearly linear problem
+    that steers the cloth above the ring), then all keyframes, warm-started
+    from the first stage's forces.
+
     Returns {"solution", "problem", "uncontrolled" (Trajectory), "before", "after"
     (keyframe errors [m] without and with control), "pictures" (paths)}.
     """
     out = Path(out)
     problem, cloth, obstacles = build(smoke)
-    solver = solver or ocp.LBFGS(max_iter=40 if smoke else 150, verbose=not smoke)
+    iters = (20, 40) if smoke else (40, 200)
     uncontrolled = problem.simulate()
     before = problem.keyframe_errors(trajectory=uncontrolled)
     t = time.perf_counter()
-    sol = ocp.solve(problem, solver)
+    fall = ocp.solve(problem.replace(keyframes=problem.keyframes[:1]),
+                     solver or ocp.LBFGS(max_iter=iters[0]))
+    sol = ocp.solve(problem, solver or ocp.LBFGS(max_iter=iters[1], verbose=not smoke), u0=fall.u)
     wall = time.perf_counter() - t
     print(sol.summary())
     print(f"cloth {cloth.grid_shape[0]}×{cloth.grid_shape[1]}, {problem.n_steps} implicit steps: "
-          f"{sol.iterations} iterations, {wall:.1f} s")
-    print(f"keyframe errors [m] (above the ring, hanging, middle): uncontrolled {np.round(before, 4)}, "
-          f"controlled {np.round(sol.keyframe_errors, 4)}")
+          f"{fall.iterations} + {sol.iterations} iterations, {wall:.1f} s")
+    print(f"keyframe errors [m] (above the ring, on the ring, middle through the hole): "
+          f"uncontrolled {np.round(before, 4)}, controlled {np.round(sol.keyframe_errors, 4)}")
     paths = pictures(problem, cloth, obstacles, uncontrolled, sol, out)
     print("wrote", ", ".join(str(p) for p in paths))
     return {"solution": sol, "problem": problem, "uncontrolled": uncontrolled, "before": before,

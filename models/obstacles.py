@@ -22,7 +22,10 @@ k ε⁴ / (16 D³), so a particle 10 ε away feels 1.6e-5 k ε.
 
 An optional normal damping adds f_d = −c ρ_ε'(δ) (v·∇φ) ∇φ, with ``damping``
 c [N s/m]: the smooth contact indicator ρ_ε'(δ) ∈ (0, 1) is ≈ 1 inside and ≈ 0
-outside. There is no friction.
+outside. An optional viscous friction adds f_t = −μ ρ_ε'(δ) (v − (v·∇φ) ∇φ),
+with ``friction`` μ [N s/m]: it resists sliding along the surface in
+proportion to the sliding speed (a smooth stand-in for Coulomb friction, which
+has a kink at zero speed). Both are off by default.
 
 The distances use a safe norm (:func:`models.kernels.safe_norm`), so φ and the
 force stay differentiable at the centre of a sphere, on the axis of a torus
@@ -59,11 +62,13 @@ class Obstacle:
     stiffness : k >= 0 [N/m], the penalty stiffness.
     smoothing : ε > 0 [m], the width of the smooth switch-on.
     damping : c >= 0 [N s/m], normal damping inside the contact zone.
+    friction : μ >= 0 [N s/m], viscous tangential friction inside the contact zone.
     """
 
     stiffness: float = 1e3
     smoothing: float = 5e-3
     damping: float = 0.0
+    friction: float = 0.0
 
     def __post_init__(self):
         name = type(self).__name__
@@ -73,6 +78,8 @@ class Obstacle:
                            _checks.finite_float(f"{name}.smoothing", self.smoothing, positive=True))
         object.__setattr__(self, "damping",
                            _checks.finite_float(f"{name}.damping", self.damping, nonnegative=True))
+        object.__setattr__(self, "friction",
+                           _checks.finite_float(f"{name}.friction", self.friction, nonnegative=True))
 
     # -- the one method each obstacle defines ------------------------------------------
     def signed_distance(self, x):
@@ -85,7 +92,10 @@ class Obstacle:
         return 0.5 * self.stiffness * smooth_ramp(-self.signed_distance(x), self.smoothing) ** 2
 
     def force(self, x, v):
-        """Penalty plus damping force f(x, v) (3,) [N] on one particle (CasADi SX)."""
+        """Penalty, damping and friction force f(x, v) (3,) [N] on one particle.
+
+        x, v : CasADi SX symbols (3,) (the normal ∇φ is taken with respect to x).
+        """
         phi = self.signed_distance(x)
         normal = ca.gradient(phi, x)
         delta = -phi
@@ -93,8 +103,11 @@ class Obstacle:
         ramp = 0.5 * (delta + root)
         indicator = 0.5 * (1 + delta / root)  # ρ_ε'(δ)
         f = self.stiffness * ramp * indicator * normal
+        v_normal = ca.dot(v, normal) * normal
         if self.damping > 0:
-            f = f - self.damping * indicator * ca.dot(v, normal) * normal
+            f = f - self.damping * indicator * v_normal
+        if self.friction > 0:
+            f = f - self.friction * indicator * (v - v_normal)
         return f
 
     def kernel(self) -> ca.Function:
@@ -105,8 +118,12 @@ class Obstacle:
                            ["x", "v"], ["f", "psi", "phi"])
 
     def draw(self, ax, **style):
-        """Draw the obstacle's surface on a matplotlib 3-D axis (used by ``ocp.plotting.animate``)."""
-        X, Y, Z = self._surface()
+        """Draw the obstacle's surface on a matplotlib 3-D axis (used by ``ocp.plotting.animate``).
+
+        Planes also take ``extent`` (half-width [m]) and ``center`` of the drawn patch.
+        """
+        geometry = {k: style.pop(k) for k in ("extent", "center") if k in style}
+        X, Y, Z = self._surface(**geometry)
         style = {"color": "0.6", "alpha": 0.35, "linewidth": 0, **style}
         return ax.plot_surface(X, Y, Z, **style)
 
@@ -150,13 +167,15 @@ class Plane(Obstacle):
     def signed_distance(self, x):
         return ca.dot(ca.DM(self.normal), x - ca.DM(self.point))
 
-    def _surface(self, extent: float = 1.0):
+    def _surface(self, extent: float = 1.0, center=None):
         n = self.normal
         e1 = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
         e1 /= np.linalg.norm(e1)
         e2 = np.cross(n, e1)
         s, t = np.meshgrid(np.linspace(-extent, extent, 2), np.linspace(-extent, extent, 2))
-        P = self.point[:, None, None] + e1[:, None, None] * s + e2[:, None, None] * t
+        c = self.point if center is None else np.asarray(center, float)
+        c = c - n * (n @ (c - self.point))  # the patch centre, projected onto the plane
+        P = c[:, None, None] + e1[:, None, None] * s + e2[:, None, None] * t
         return P[0], P[1], P[2]
 
 
@@ -176,7 +195,7 @@ class Ground(Obstacle):
     def signed_distance(self, x):
         return x[2] - self.height
 
-    def _surface(self, extent: float = 1.0, center=(0.5, 0.0)):
+    def _surface(self, extent: float = 1.0, center=(0.0, 0.0)):
         s, t = np.meshgrid(np.linspace(-extent, extent, 2) + center[0],
                            np.linspace(-extent, extent, 2) + center[1])
         return s, t, np.full_like(s, self.height)
