@@ -150,6 +150,22 @@ class Flock:
             f = f + pair(x, v)
         return f
 
+    def max_stable_dt(self) -> float:
+        """Estimate of the largest dt [s] symplectic Euler keeps stable for this flock.
+
+        The stiffest force is separation near contact, stiffness k_sep/ε² per
+        neighbour; with about four close neighbours an agent oscillates at
+        ω² ≈ 4 k_sep / (ε² m_min), and symplectic Euler is stable for ω·dt < 2,
+        giving dt < ε √(m_min / k_sep). Drag adds dt < 2 m_min / c.
+        """
+        m = float(np.min(self.masses))
+        limits = [np.inf]
+        if self.separation_strength > 0:
+            limits.append(self.separation_softening * np.sqrt(m / self.separation_strength))
+        if self.drag > 0:
+            limits.append(2 * m / self.drag)
+        return float(min(limits))
+
     def step_function(self, dt: float) -> ca.Function:
         """Symplectic-Euler step f(q, u) -> q_next (see :mod:`models.integrators`)."""
         dt = _checks.finite_float("dt", dt, positive=True)

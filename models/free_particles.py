@@ -59,6 +59,10 @@ class FreeParticles:
         mg = ca.DM((self.masses[:, None] * self._g[None, :]).ravel())
         return mg - self.drag * v
 
+    def max_stable_dt(self) -> float:
+        """Largest dt [s] for which explicit drag does not overshoot: dt < 2 m_min / c."""
+        return float(2 * np.min(self.masses) / self.drag) if self.drag > 0 else float("inf")
+
     def step_function(self, dt: float) -> ca.Function:
         """Symplectic-Euler step f(q, u) -> q_next (see :mod:`models.integrators`)."""
         dt = _checks.finite_float("dt", dt, positive=True)

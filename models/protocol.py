@@ -28,6 +28,10 @@ A model is any object with
 
 :mod:`ocp` calls the step from MX, chains it with ``Function.mapaccum`` and
 differentiates it in reverse mode; it never looks inside.
+
+Optionally a model may define ``max_stable_dt() -> float``, a cheap estimate of
+the largest step its integrator keeps stable (``inf`` if unconditionally
+stable); :class:`ocp.KeyframeProblem` warns before solving when dt exceeds it.
 """
 
 from __future__ import annotations
