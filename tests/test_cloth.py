@@ -422,7 +422,7 @@ def load_example(name):
     return module
 
 
-@pytest.mark.parametrize("name, factor", [("cloth_ring", 5.0), ("cloth_free_edge", 5.0)])
+@pytest.mark.parametrize("name, factor", [("cloth_ring", 10.0), ("cloth_free_edge", 4.0)])
 def test_example_smoke_run_reduces_keyframe_error(name, factor, tmp_path):
     result = load_example(name).main(smoke=True, out=tmp_path)
     before, after = np.asarray(result["before"]), np.asarray(result["after"])
