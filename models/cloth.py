@@ -129,14 +129,16 @@ class Cloth:
     linear_solver : the sparse solver of the implicit step: "ldl" (default,
         sparse LDLᵀ) or "qr" / "csparse" (LU). "ldl" needs a symmetric system,
         so with it ∂F/∂x is replaced by its symmetric part ½(K + Kᵀ); only the
-        position derivative of the damping forces is not symmetric, so with
-        zero damping both are the same. "qr" and "csparse" use ∂F/∂x exactly.
+        position derivative of the damping (and obstacle friction) forces is
+        not symmetric, so without damping both are the same. "qr" and
+        "csparse" use ∂F/∂x exactly (they factorize a few times slower).
     implicit_families : the spring families whose Jacobians enter the implicit
         system (default all three). A family left out is integrated explicitly
         within the implicit step (its force stays in F, its blocks leave
         ∂F/∂x and ∂F/∂v): e.g. ``("stretch", "shear")`` keeps the stiff springs
-        implicit and makes the sparse factorization of a 50×50 cloth several
-        times cheaper, because bend springs widen the matrix's stencil.
+        implicit and cuts the factorization's work on a 50×50 cloth about
+        eightfold (the whole step two to three times), because bend springs
+        widen the matrix's stencil.
     grid_shape : (rows, cols) for a grid cloth (set by :meth:`grid`), else None.
 
     Attributes
@@ -587,9 +589,9 @@ class Cloth:
         """Total force F(x, v) [N] (springs, gravity, drag, obstacles; no control).
 
         With numeric x, v (n_particles, 3) [m], [m/s] it returns (n_particles, 3);
-        with CasADi MX flat vectors (n_particles*3,) it returns the MX expression.
+        with CasADi MX (or SX) flat vectors (n_particles*3,) it returns the expression.
         """
-        if isinstance(x, ca.MX) or isinstance(v, ca.MX):
+        if isinstance(x, (ca.MX, ca.SX)) or isinstance(v, (ca.MX, ca.SX)):
             return self._force(x, v)
         F = self._numeric("force")(self._flat("x", x), self._flat("v", v))
         return np.asarray(F).reshape(self.n_particles, 3)
@@ -620,7 +622,9 @@ class Cloth:
         spring = 0.5 * np.sum(self.stiffness * (self.spring_lengths(x) - self.rest_lengths) ** 2)
         gravity = -np.sum(self.masses * (x @ self._g))
         penalty = 0.0
-        for ob in self.obstacles:
-            psi = ob.kernel().map(self.n_particles)(x.T, v.T)[1]
-            penalty += float(ca.sum2(psi))
+        if self.obstacles:
+            if "obstacle_kernels" not in self._cache:
+                self._cache["obstacle_kernels"] = [ob.kernel().map(self.n_particles) for ob in self.obstacles]
+            for kernel in self._cache["obstacle_kernels"]:
+                penalty += float(ca.sum2(kernel(x.T, v.T)[1]))
         return float(kinetic + spring + gravity + penalty)

@@ -18,7 +18,7 @@ and its force is f = −∇ψ = k ρ_ε(δ) ρ_ε'(δ) ∇φ [N], pushing along 
 normal. ``stiffness`` is k [N/m]: deep inside, f ≈ k δ, like a linear spring.
 ``smoothing`` is ε [m]: the width over which the force switches on. At the
 surface (φ = 0) the force is k ε / 4; at a distance D ≫ ε outside it decays as
-k ε⁴ / (16 D³), so a particle 10 ε away feels 1.6e-5 k ε.
+k ε⁴ / (16 D³), so a particle 10 ε away feels 6e-5 k ε.
 
 An optional normal damping adds f_d = −c ρ_ε'(δ) (v·∇φ) ∇φ, with ``damping``
 c [N s/m]: the smooth contact indicator ρ_ε'(δ) ∈ (0, 1) is ≈ 1 inside and ≈ 0

@@ -207,6 +207,29 @@ def test_jacobians_are_the_exact_derivatives(solver):
     assert np.abs(K - K.T).max() <= 1e-12 * scale if solver == "ldl" else True
 
 
+@pytest.mark.parametrize("solver", ["qr", "ldl"])
+def test_implicit_step_is_the_linearized_backward_euler_formula(solver):
+    """(M − dt D − dt² K) Δv = dt (F + dt K v + u) on the free coordinates, Δv = 0 on the pinned."""
+    cloth = obstacle_cloth(integrator="implicit_euler", linear_solver=solver, pinned=[0, 3, 6])
+    rng = np.random.default_rng(9)
+    x, v = cloth.initial_state()
+    x = x + 0.03 * rng.normal(size=x.shape)
+    v = rng.normal(size=x.shape)
+    v[cloth.pinned] = 0.0
+    u = rng.normal(size=48)
+    dt = 0.01
+    K, D = (a.toarray() for a in cloth.jacobians(x, v))
+    F = cloth.force(x, v).ravel()
+    A = np.diag(np.repeat(cloth.masses, 3)) - dt * D - dt**2 * K
+    b = dt * (F + dt * K @ v.ravel() + u)
+    free = np.repeat(~np.isin(np.arange(16), cloth.pinned), 3)
+    dv = np.zeros(48)
+    dv[free] = np.linalg.solve(A[np.ix_(free, free)], b[free])
+    q = np.asarray(cloth.step_function(dt)(np.concatenate([x.ravel(), v.ravel()]), u)).ravel()
+    np.testing.assert_allclose(q[48:], v.ravel() + dv, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(q[:48], x.ravel() + dt * (v.ravel() + dv), rtol=0, atol=1e-12)
+
+
 def test_linear_solvers_agree():
     x0, v0 = models.Cloth.grid(4, 4).initial_state()
     v0 = np.random.default_rng(1).normal(size=v0.shape) * 0.2
