@@ -49,9 +49,13 @@ Layout (every table but ``[model]`` and ``[[keyframes]]`` is optional)::
 
 In smoke mode the ``[smoke]`` keys replace the sizes (``n_agents``,
 ``n_particles``, ``rows``, ``cols`` in ``[model]``; ``n_steps``; ``max_iter``
-and ``time_limit`` in ``[solver]``; ``steps_per_frame`` in ``[output]``), and
-every keyframe step is scaled by n_steps_smoke / n_steps so that keyframes keep
-their place in the horizon.
+and ``time_limit`` in ``[solver]``; ``steps_per_frame`` in ``[output]``);
+subtables ``[smoke.model]``, ``[smoke.initial_state]``, ``[smoke.controls]``,
+``[smoke.solver]`` and ``[smoke.output]`` override any other key of those
+tables. Every keyframe step is scaled by n_steps_smoke / n_steps so that
+keyframes keep their place in the horizon, unless ``scale_keyframes = false``.
+A negative ``step`` counts from the end (-1 is n_steps) and is never scaled.
+The ``[smoke]`` table is checked whichever size is loaded.
 
 Keyframe tables
 ---------------
@@ -59,13 +63,15 @@ Keyframe tables
 (dim,) [m/s].
 
 ``type = "state"``: the selected ``particles`` (default all; a list of indices,
-negative counting from the end, or for a cloth grid a table ``{rows = [-1]}``
-and/or ``{cols = [0, -1]}``) reach one of
+negative counting from the end; for a cloth grid a table ``{rows = [-1]}``
+and/or ``{cols = [0, -1]}``; or the ``count`` particles whose initial positions
+are nearest a point, ``{nearest = [x, y, z], count = 4}``) reach one of
 
 * ``x``: (n_selected, dim) positions, or one (dim,) point for all [m];
 * ``path``: a polyline (k, dim); the selected particles are spread over it at
   equal arc length, in order [m];
 * ``offset``: (dim,) shift of their initial positions [m];
+* ``center``: (dim,) their initial shape, moved rigidly so its centroid is there [m];
 
 and/or ``v``: (n_selected, dim) or one (dim,) velocity [m/s].
 
@@ -258,9 +264,15 @@ class _Context:
     def __init__(self, text: str, source: str):
         self.source = source
         self.locator = _Locator(text)
+        self.alias: dict[tuple, tuple] = {}  # merged key path -> where it was written ([smoke])
 
     def fail(self, path: tuple, message: str):
-        line = self.locator.line(tuple(path))
+        path = tuple(path)
+        for cut in range(len(path), 0, -1):
+            if path[:cut] in self.alias:
+                path = self.alias[path[:cut]] + path[cut:]
+                break
+        line = self.locator.line(path)
         where = f"{self.source}, line {line}" if line else self.source
         raise ValueError(f"{where}: {message}")
 
@@ -308,7 +320,8 @@ class _Table:
         if not ok:
             words = {"int": "an integer", "real": "a number", "bool": "true or false", "str": "a string",
                      "table": "a table", "list": "an array"}
-            self.fail(key, f"{self.what} {key} must be {words[kind]}, got {value!r}")
+            prefix = f"{self.what} " if self.path else ""
+            self.fail(key, f"{prefix}{key} must be {words[kind]}, got {value!r}")
 
     def array(self, key, default=_MISSING, ndim: int | tuple | None = None):
         value = self.get(key, default)
@@ -332,7 +345,15 @@ def _call(table: _Table, key, fn, *args, **kwargs):
     try:
         return fn(*args, **kwargs)
     except (TypeError, ValueError) as exc:
-        table.fail(key, f"{table.what}: {exc}")
+        table.fail(key if key is not None else _named_key(table, str(exc)), f"{table.what}: {exc}")
+
+
+def _named_key(table: _Table, message: str):
+    """The key of ``table`` that an error message names (to point at its line), or None."""
+    for name in sorted(table.data, key=len, reverse=True):
+        if re.search(r"(?<![\w])" + re.escape(str(name)) + r"(?![\w])", message):
+            return name
+    return None
 
 
 # ---------------------------------------------------------------------------- models
@@ -567,7 +588,7 @@ MODEL_TYPES: dict[str, _ModelType] = {t.name: t for t in (_FlockType(), _FreePar
 
 # ---------------------------------------------------------------------------- keyframes
 _KEYFRAME_KEYS = {
-    "state": ["type", "step", "time", "weight", "particles", "x", "path", "offset", "v"],
+    "state": ["type", "step", "time", "weight", "particles", "x", "path", "offset", "center", "v"],
     "center_of_mass": ["type", "step", "time", "weight", "target", "velocity"],
     "shape": ["type", "step", "time", "weight", "particles", "polygon", "polygons", "rectangles",
               "circle", "sides", "plane"],
@@ -587,15 +608,15 @@ def _polyline_points(path: np.ndarray, k: int) -> np.ndarray:
     return np.stack([np.interp(t, s, path[:, j]) for j in range(path.shape[1])], axis=1)
 
 
-def _selection(table: _Table, model) -> np.ndarray | None:
+def _selection(table: _Table, model, x0=None) -> np.ndarray | None:
     if "particles" not in table:
         return None
     spec = table.get("particles")
     n = model.n_particles
     if isinstance(spec, str):
         if spec != "all":
-            table.fail("particles", f"{table.what} particles must be \"all\", a list of indices or a "
-                                    "table {rows = [...], cols = [...]}")
+            table.fail("particles", f"{table.what} particles must be \"all\", a list of indices, a "
+                                    "table {rows = [...], cols = [...]} or {nearest = [...], count = k}")
         return None
     if isinstance(spec, list):
         if not spec or not all(isinstance(i, int) and not isinstance(i, bool) for i in spec):
@@ -604,9 +625,22 @@ def _selection(table: _Table, model) -> np.ndarray | None:
         if idx.min() < -n or idx.max() >= n:
             table.fail("particles", f"{table.what} particles holds an index outside -{n}..{n - 1}")
         return np.mod(idx, n)
-    if isinstance(spec, dict):
-        sub = _Table(table.ctx, spec, table.path + ("particles",), ["rows", "cols"],
+    if isinstance(spec, dict) and "nearest" in spec:
+        sub = _Table(table.ctx, spec, table.path + ("particles",), ["nearest", "count"],
                      f"{table.what} particles")
+        point = sub.array("nearest", ndim=1)
+        if point.shape != (model.dim,):
+            sub.fail("nearest", f"{sub.what} nearest must be a point of {model.dim} coordinates [m]")
+        count = sub.get("count", 1, "int")
+        if not 1 <= count <= n:
+            sub.fail("count", f"{sub.what} count must be in 1..{n}")
+        dist = np.linalg.norm(np.asarray(x0, float) - point, axis=1)
+        return np.sort(np.argsort(dist, kind="stable")[:count])
+    if isinstance(spec, dict):
+        sub = _Table(table.ctx, spec, table.path + ("particles",), ["rows", "cols", "nearest", "count"],
+                     f"{table.what} particles")
+        if "count" in sub:
+            sub.fail("count", f"{sub.what} count goes with nearest = [a point]")
         shape = getattr(model, "grid_shape", None)
         if shape is None:
             table.fail("particles", f"{table.what} particles = {{rows, cols}} needs a grid model "
@@ -621,6 +655,9 @@ def _keyframe_step(table: _Table, dt: float, n_steps: int, scale: float) -> int:
         table.fail(None, f"{table.what} needs exactly one of step (an integer in 0..n_steps) or time [s]")
     if has_step:
         step = table.get("step", kind="int")
+        if step < 0:  # from the end: -1 is the last step, n_steps
+            step = n_steps + 1 + step
+            scale = 1.0
     else:
         t = table.get("time", kind="real")
         step = int(round(t / dt))
@@ -641,12 +678,12 @@ def _build_keyframe(table: _Table, model, x0, dt, n_steps, scale):
         velocity = table.array("velocity", None, ndim=1)
         kf = _call(table, None, CenterOfMassKeyframe, step, target, float(weight), velocity)
     elif kind == "state":
-        sel = _selection(table, model)
+        sel = _selection(table, model, x0)
         n_sel = model.n_particles if sel is None else len(sel)
         base = x0 if sel is None else x0[sel]
-        given = [k for k in ("x", "path", "offset") if k in table]
+        given = [k for k in ("x", "path", "offset", "center") if k in table]
         if len(given) > 1:
-            table.fail(given[1], f"{table.what} give only one of x, path and offset")
+            table.fail(given[1], f"{table.what} give only one of x, path, offset and center")
         x = None
         if "x" in table:
             x = table.array("x", ndim=(1, 2))
@@ -662,11 +699,16 @@ def _build_keyframe(table: _Table, model, x0, dt, n_steps, scale):
             if off.shape != (d,):
                 table.fail("offset", f"{table.what} offset must have {d} entries, got {off.size}")
             x = base + off
+        elif "center" in table:
+            c = table.array("center", ndim=1)
+            if c.shape != (d,):
+                table.fail("center", f"{table.what} center must have {d} entries, got {c.size}")
+            x = base - base.mean(axis=0) + c
         v = table.array("v", None, ndim=(1, 2))
         if v is not None and v.ndim == 1:
             v = np.broadcast_to(v, (n_sel, v.size)).copy()
         if x is None and v is None:
-            table.fail(None, f"{table.what} needs a target: x, path or offset (positions) and/or v")
+            table.fail(None, f"{table.what} needs a target: x, path, offset or center (positions) and/or v")
         for key, arr in (("x", x), ("v", v)):
             if arr is not None and arr.shape != (n_sel, d):
                 table.fail(key if key in table else "path",
@@ -674,7 +716,7 @@ def _build_keyframe(table: _Table, model, x0, dt, n_steps, scale):
                            "(selected particles, dim)")
         kf = _call(table, None, StateKeyframe, step, x, v, float(weight), sel)
     else:  # shape
-        sel = _selection(table, model)
+        sel = _selection(table, model, x0)
         given = [k for k in ("polygon", "polygons", "rectangles", "circle") if k in table]
         if len(given) != 1:
             table.fail(given[1] if given else None,
@@ -714,7 +756,7 @@ def _build_keyframe(table: _Table, model, x0, dt, n_steps, scale):
     try:
         kf.validate(model, n_steps)
     except (TypeError, ValueError) as exc:
-        table.fail(None, f"{table.what}: {exc}")
+        table.fail(_named_key(table, str(exc)), f"{table.what}: {exc}")
     return kf
 
 
@@ -736,7 +778,7 @@ class Output:
 _TOP_KEYS = ["name", "description", "n_steps", "dt", "alpha", "model", "initial_state", "controls",
              "keyframes", "solver", "output", "smoke"]
 _SMOKE_KEYS = ["n_agents", "n_particles", "rows", "cols", "n_steps", "max_iter", "time_limit",
-               "steps_per_frame"]
+               "steps_per_frame", "scale_keyframes"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -821,8 +863,13 @@ def load_scenario(path, smoke: bool | None = None) -> Scenario:
 
 
 def scenario_from_text(text: str, *, source: str = "<scenario>", path: Path | None = None,
-                       smoke: bool | None = None, name: str | None = None) -> Scenario:
-    """Build a :class:`Scenario` from TOML text (see :func:`load_scenario`)."""
+                       smoke: bool | None = None, name: str | None = None,
+                       check_smoke: bool = True) -> Scenario:
+    """Build a :class:`Scenario` from TOML text (see :func:`load_scenario`).
+
+    check_smoke : also build the ``[smoke]`` variant when loading the full size, so
+    that a mistake in ``[smoke]`` is reported whichever size is loaded.
+    """
     smoke = smoke_enabled() if smoke is None else bool(smoke)
     try:
         raw = tomllib.loads(text)
@@ -845,7 +892,7 @@ def scenario_from_text(text: str, *, source: str = "<scenario>", path: Path | No
     description = top.get("description", "", "str")
 
     if "smoke" in raw:
-        _Table(ctx, top.get("smoke", kind="table"), ("smoke",), _SMOKE_KEYS)
+        _Table(ctx, top.get("smoke", kind="table"), ("smoke",), _SMOKE_KEYS + list(_SMOKE_TABLES))
     data = _apply_smoke(ctx, raw) if smoke else raw
     top = _Table(ctx, data, (), _TOP_KEYS, "the top level")
     n_steps = top.get("n_steps", kind="int")
@@ -857,6 +904,8 @@ def scenario_from_text(text: str, *, source: str = "<scenario>", path: Path | No
         top.fail("dt", f"dt must be > 0 [s], got {dt}")
     full_steps = raw.get("n_steps", n_steps)
     scale = n_steps / full_steps if smoke and isinstance(full_steps, int) and full_steps > 0 else 1.0
+    if smoke and isinstance(raw.get("smoke"), dict) and raw["smoke"].get("scale_keyframes") is False:
+        scale = 1.0
 
     # model
     mdata = top.get("model", kind="table")
@@ -948,40 +997,77 @@ def scenario_from_text(text: str, *, source: str = "<scenario>", path: Path | No
     start = otable.get("start_frame", 1.0, "real")
     output = Output(float(fps), int(spf), float(start))
 
+    if not smoke and "smoke" in raw and check_smoke:
+        # A broken [smoke] table is a broken file: build the smoke variant too (it is small).
+        scenario_from_text(text, source=source, path=path, smoke=True, name=name, check_smoke=False)
     return Scenario(name=scen_name, description=description, text=text, path=path, smoke=smoke,
                     data=_jsonable(data), model=model, problem=problem, output=output,
                     solver_name=solver_name, _solver_options=options)
 
 
+_SMOKE_TABLES = ("model", "initial_state", "controls", "solver", "output")
+
+
 def _apply_smoke(ctx: _Context, raw: dict) -> dict:
-    """A copy of the raw scenario with the ``[smoke]`` sizes applied."""
+    """A copy of the raw scenario with the ``[smoke]`` overrides applied.
+
+    Shorthand keys (n_agents, rows, n_steps, max_iter, ...) and subtables
+    ([smoke.model], [smoke.solver], ...) are merged into the scenario; every
+    merged key remembers where it came from, so errors point at the [smoke] line.
+    """
     if "smoke" not in raw:
         return raw
-    smoke = _Table(ctx, raw["smoke"], ("smoke",), _SMOKE_KEYS)
+    smoke = _Table(ctx, raw["smoke"], ("smoke",), _SMOKE_KEYS + list(_SMOKE_TABLES))
     data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in raw.items()}
+
+    def table(name):
+        value = data.get(name, {})
+        data[name] = dict(value) if isinstance(value, dict) else value
+        return data[name]
+
     for key, value in smoke.data.items():
         if key in ("n_agents", "n_particles", "rows", "cols"):
-            model = data.get("model", {})
+            model = table("model")
             kind = model.get("type") if isinstance(model, dict) else None
             mtype = MODEL_TYPES.get(kind)
             if mtype is not None and key not in mtype.size_keys:
                 smoke.fail(key, f"[smoke] {key} does not apply to model type {kind!r} "
                                 f"(its sizes: {', '.join(mtype.size_keys)})")
-            data["model"] = dict(model, **{key: value})
+            model[key] = value
+            ctx.alias[("model", key)] = ("smoke", key)
         elif key == "n_steps":
             data["n_steps"] = value
+            ctx.alias[("n_steps",)] = ("smoke", key)
         elif key in ("max_iter", "time_limit"):
-            solver = dict(data.get("solver", {}))
+            solver = table("solver")
             solver[key] = value
+            ctx.alias[("solver", key)] = ("smoke", key)
             for sname in SOLVERS:
                 if isinstance(solver.get(sname), dict) and key in solver[sname]:
                     solver[sname] = {k: v for k, v in solver[sname].items() if k != key}
-            data["solver"] = solver
         elif key == "steps_per_frame":
-            output = dict(data.get("output", {}))
-            output[key] = value
-            data["output"] = output
+            table("output")[key] = value
+            ctx.alias[("output", key)] = ("smoke", key)
+        elif key == "scale_keyframes":
+            smoke.get(key, kind="bool")
+    for name in _SMOKE_TABLES:
+        if name in smoke.data:
+            sub = smoke.get(name, kind="table")
+            target = table(name)
+            if not isinstance(target, dict):
+                continue  # the main validation reports it
+            _merge(ctx, target, sub, (name,), ("smoke", name))
     return data
+
+
+def _merge(ctx: _Context, target: dict, overlay: dict, path: tuple, origin: tuple) -> None:
+    for key, value in overlay.items():
+        if isinstance(value, dict) and isinstance(target.get(key), dict):
+            target[key] = dict(target[key])
+            _merge(ctx, target[key], value, path + (key,), origin + (key,))
+        else:
+            target[key] = value
+            ctx.alias[path + (key,)] = origin + (key,)
 
 
 def _jsonable(value):

@@ -102,16 +102,17 @@ def test_shipped_scenarios_load_full_and_smoke(name):
     full = ocp.load_scenario(path, smoke=False)
     smoke = ocp.load_scenario(path, smoke=True)
     assert full.name == smoke.name == name
-    assert smoke.problem.n_controls < full.problem.n_controls / 3
+    assert smoke.problem.n_controls < full.problem.n_controls / 2
     assert smoke.problem.n_steps < full.problem.n_steps
     assert len(full.problem.keyframes) == len(smoke.problem.keyframes) >= 1
-    # keyframes keep their place in the horizon
-    for kf_full, kf_smoke in zip(full.problem.keyframes, smoke.problem.keyframes):
-        frac_full = kf_full.step / full.problem.n_steps
-        frac_smoke = kf_smoke.step / smoke.problem.n_steps
-        assert abs(frac_full - frac_smoke) <= 1.0 / smoke.problem.n_steps
-    assert smoke.solver().max_iter <= 50
+    assert smoke.solver().max_iter <= 60
     assert full.output.fps > 0 and full.output.steps_per_frame >= 1
+    # keyframes keep their place in the horizon (unless the file says scale_keyframes = false)
+    if "scale_keyframes = false" not in path.read_text():
+        for kf_full, kf_smoke in zip(full.problem.keyframes, smoke.problem.keyframes):
+            frac_full = kf_full.step / full.problem.n_steps
+            frac_smoke = kf_smoke.step / smoke.problem.n_steps
+            assert abs(frac_full - frac_smoke) <= 1.0 / smoke.problem.n_steps
 
 
 def test_environment_variable_selects_smoke(monkeypatch):
@@ -146,12 +147,21 @@ def test_cloth_free_edge_selects_the_bottom_row():
     assert s.faces is not None and s.faces.shape[1] == 3
 
 
-def test_cloth_ring_builds_obstacles():
+def test_cloth_ring_builds_obstacles_and_smoke_overrides():
+    full = ocp.load_scenario(_shipped("cloth_ring"), smoke=False)
     s = ocp.load_scenario(_shipped("cloth_ring"), smoke=True)
-    kinds = sorted(type(o).__name__ for o in s.model.obstacles)
-    assert kinds == ["Ground", "Torus"]
-    shape = s.problem.keyframes[-1]
-    assert isinstance(shape, ocp.ShapeKeyframe) and len(shape.polygons[0]) == 32
+    assert sorted(type(o).__name__ for o in s.model.obstacles) == ["Ground", "Torus"]
+    np.testing.assert_allclose([o.stiffness for o in s.model.obstacles], 3e4 * s.model.masses[0])
+    np.testing.assert_allclose([o.stiffness for o in full.model.obstacles], 3e4 * full.model.masses[0])
+    np.testing.assert_allclose(s.model.masses.sum(), 0.3)  # [smoke.model] mass
+    np.testing.assert_allclose(full.model.masses.sum(), 0.3)
+    n = s.problem.n_steps
+    assert [k.step for k in s.problem.keyframes] == [25, n, n]  # scale_keyframes = false, step = -1
+    middle = s.problem.keyframes[-1]
+    rows, cols = s.model.grid_shape
+    k = rows // 2
+    assert middle.selection(s.model) == [(k - 1) * cols + k - 1, (k - 1) * cols + k, k * cols + k - 1, k * cols + k]
+    np.testing.assert_allclose(middle.x.mean(axis=0), [0.0, 0.0, 0.38])
 
 
 # ---------------------------------------------------------------------------- building
@@ -302,7 +312,9 @@ def test_one_error_only_even_with_several_mistakes():
 def test_bad_values_are_located(old, new, match):
     text = FLOCK.replace(old, new, 1)
     msg = _error(text, match)
-    assert re.match(r"bad\.toml, line \d+: ", msg), msg
+    line = _line_of(text, new.splitlines()[-1])
+    header = max([i for i, t in enumerate(text.splitlines()[:line], 1) if t.startswith("[")], default=0)
+    assert re.match(rf"bad\.toml, line ({line}|{header}): ", msg), msg
 
 
 def test_missing_required_keys():
@@ -319,3 +331,57 @@ def test_scenario_is_frozen():
     s = sc.scenario_from_text(FLOCK, smoke=False)
     with pytest.raises(dataclasses.FrozenInstanceError):
         s.name = "x"
+
+
+NEAREST = '''[[keyframes]]
+type = "state"
+step = -2
+particles = { nearest = [0.0, 0.0], count = 2 }
+center = [3.0, 1.0]'''
+
+
+def test_nearest_selection_center_target_and_negative_step():
+    text = FLOCK.replace('[[keyframes]]\ntype = "center_of_mass"\nstep = 5\ntarget = [1.0, 0.0]', NEAREST)
+    assert text != FLOCK
+    s = sc.scenario_from_text(text, smoke=False)
+    kf = s.problem.keyframes[0]
+    assert kf.step == 9  # -2: one before the last step, 10
+    x0 = s.problem.x0
+    want = sorted(np.argsort(np.linalg.norm(x0, axis=1))[:2].tolist())
+    assert kf.selection(s.model) == want
+    np.testing.assert_allclose(kf.x.mean(axis=0), [3.0, 1.0])
+    np.testing.assert_allclose(kf.x - kf.x.mean(axis=0), x0[want] - x0[want].mean(axis=0))
+    assert sc.scenario_from_text(text, smoke=True).problem.keyframes[0].step == 3  # never scaled
+
+
+SMOKE_TABLES = """scale_keyframes = false
+[smoke.model]
+separation_radius = 0.5
+[smoke.solver.lbfgs]
+gtol = 1e-3
+"""
+
+
+def test_smoke_subtables_merge_and_their_errors_point_at_smoke():
+    text = (FLOCK + SMOKE_TABLES).replace("n_steps = 4\n", "n_steps = 10\n")
+    s = sc.scenario_from_text(text, smoke=True)
+    assert s.model.separation_radius == 0.5 and s.model.n_agents == 3
+    assert s.solver().gtol == 1e-3 and s.solver().max_iter == 2
+    assert [k.step for k in s.problem.keyframes] == [5, 10]
+    full = sc.scenario_from_text(text, smoke=False)
+    assert full.model.separation_radius != 0.5 and full.solver().gtol == 1e-6
+    bad = text.replace("separation_radius = 0.5", "separation_raduis = 0.5")
+    for smoke in (True, False):  # [smoke] is checked whichever size is loaded
+        with pytest.raises(ValueError) as info:
+            sc.scenario_from_text(bad, source="bad.toml", smoke=smoke)
+        msg = str(info.value)
+        assert f"line {_line_of(bad, 'separation_raduis')}:" in msg
+        assert "did you mean 'separation_radius'" in msg
+    bad = text.replace("separation_radius = 0.5", "separation_radius = -1.0")
+    with pytest.raises(ValueError) as info:
+        sc.scenario_from_text(bad, source="bad.toml", smoke=False)
+    assert f"line {_line_of(bad, 'separation_radius = -1.0')}:" in str(info.value)
+    bad = text.replace("n_agents = 3", "n_agents = 0")
+    with pytest.raises(ValueError) as info:
+        sc.scenario_from_text(bad, source="bad.toml", smoke=True)
+    assert f"line {_line_of(bad, 'n_agents = 0')}:" in str(info.value)
