@@ -161,7 +161,7 @@ def test_cloth_ring_builds_obstacles_and_smoke_overrides():
     rows, cols = s.model.grid_shape
     k = rows // 2
     assert middle.selection(s.model) == [(k - 1) * cols + k - 1, (k - 1) * cols + k, k * cols + k - 1, k * cols + k]
-    np.testing.assert_allclose(middle.x.mean(axis=0), [0.0, 0.0, 0.38])
+    np.testing.assert_allclose(middle.x.mean(axis=0), [0.0, 0.0, 0.38], atol=1e-12)
 
 
 # ---------------------------------------------------------------------------- building
