@@ -12,7 +12,8 @@ The whole public API is re-exported here.
 from . import codegen, export, plotting
 from ._tracking import Iterate
 from .adjoint import adjoint_gradient
-from .controls import ControlMap, PerParticleForces
+from .coarse_to_fine import CoarseToFine, solve_coarse_to_fine, transfer_controls
+from .controls import ControlMap, PerParticleForces, SharedForce, SplineForces, SubsetForces
 from .export import export_result
 from .ipopt import Ipopt
 from .keyframes import CenterOfMassKeyframe, Keyframe, ShapeKeyframe, StateKeyframe
@@ -26,6 +27,7 @@ from .trajectory import Trajectory
 
 __all__ = [
     "CenterOfMassKeyframe",
+    "CoarseToFine",
     "ControlMap",
     "Ipopt",
     "Iterate",
@@ -35,10 +37,13 @@ __all__ = [
     "PerParticleForces",
     "Result",
     "Scenario",
+    "SharedForce",
     "ShapeKeyframe",
     "Solution",
+    "SplineForces",
     "StateKeyframe",
     "Status",
+    "SubsetForces",
     "Trajectory",
     "adjoint_gradient",
     "export",
@@ -49,4 +54,6 @@ __all__ = [
     "plotting",
     "save_result",
     "solve",
+    "solve_coarse_to_fine",
+    "transfer_controls",
 ]

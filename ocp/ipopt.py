@@ -1,10 +1,26 @@
-"""IPOPT through ``casadi.nlpsol`` on the same single-shooting NLP, for comparison.
+"""IPOPT through ``casadi.nlpsol``, with a choice of transcription.
 
-    minimise_u φ(u; p)   subject to   u_lo <= u <= u_hi
+The problem, its transcription into an NLP and the NLP solver are independent
+choices. Two transcriptions are available:
 
-IPOPT gets φ and its gradient (the adjoint sweep) from CasADi's AD; the Hessian
-is approximated by limited-memory BFGS by default, because the exact Hessian of
-a long rollout is dense in u and expensive.
+* ``"single_shooting"`` (default): the states are eliminated by the rollout and
+  the decision variables are the controls u alone,
+
+      minimise_u φ(u; p)   subject to   u_lo <= u <= u_hi  [, ‖(C_n u)_i‖² <= F_max²]
+
+  IPOPT gets φ and its gradient (the adjoint sweep) from CasADi's AD; the
+  Hessian is approximated by limited-memory BFGS by default, because the exact
+  Hessian of a long rollout is dense in u and expensive.
+* ``"multiple_shooting"`` (:mod:`ocp.multiple_shooting`): the states q_1 … q_N
+  are decision variables too and the dynamics q_{n+1} = f(q_n, C_n u) become
+  equality constraints; the Hessian of the Lagrangian is CasADi's exact one
+  (sparse: each step couples only q_n, q_{n+1} and the controls acting at n).
+
+Both return the same :class:`ocp.Solution`: its ``history`` holds φ(u_k) of the
+rollout for every iterate u_k, so the transcriptions compare like for like.
+
+The force limit ``problem.force_limit`` = F_max becomes one smooth constraint
+‖f‖² <= F_max² per distinct force vector f (``ControlMap.force_vectors``).
 """
 
 from __future__ import annotations
@@ -20,7 +36,9 @@ from . import _checks
 from ._tracking import StopSolve, Tracker
 from .solution import Solution, Status
 
-__all__ = ["Ipopt"]
+__all__ = ["Ipopt", "Transcribed", "TRANSCRIPTIONS", "force_limit_constraints", "single_shooting"]
+
+TRANSCRIPTIONS = ("single_shooting", "multiple_shooting")
 
 _STATUS = {
     "Solve_Succeeded": Status.CONVERGED,
@@ -33,12 +51,95 @@ _STATUS = {
 }
 
 
-class _Progress(ca.Callback):
-    """IPOPT iteration callback: records history and forwards to the tracker."""
+# ---------------------------------------------------------------------------- transcriptions
+@dataclass(frozen=True, eq=False)
+class Transcribed:
+    """A keyframe problem written as an NLP for ``casadi.nlpsol``.
 
-    def __init__(self, tracker: Tracker, n_u: int, n_p: int):
+        minimise_w f(w; p)   subject to   lbx <= w <= ubx,  lbg <= g(w; p) <= ubg
+
+    Attributes
+    ----------
+    nlp : {"x": w, "p": p, "f": f, "g": g} (MX; g may be empty).
+    x0 : (n_w,) initial guess of w.
+    lbx, ubx : (n_w,) bounds on w (±inf where unbounded).
+    lbg, ubg : (n_g,) bounds on g.
+    n_u : the controls u are ``w[:n_u]`` (C-order ravel of ``problem.u_shape``).
+    force_rows : slice of g holding the force-limit constraints ‖f‖² (empty if none).
+    name : "single_shooting" or "multiple_shooting".
+    """
+
+    nlp: dict
+    x0: np.ndarray
+    lbx: np.ndarray
+    ubx: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+    n_u: int
+    force_rows: slice
+    name: str
+
+    @property
+    def n_w(self) -> int:
+        return int(self.x0.size)
+
+    @property
+    def n_g(self) -> int:
+        return int(self.lbg.size)
+
+
+def _control_bounds(problem) -> tuple[np.ndarray, np.ndarray]:
+    if problem.u_bounds is None:
+        return np.full(problem.n_controls, -np.inf), np.full(problem.n_controls, np.inf)
+    return problem.u_bounds[0].copy(), problem.u_bounds[1].copy()
+
+
+def force_limit_constraints(problem, u) -> tuple[ca.MX, np.ndarray, np.ndarray]:
+    """(g, lbg, ubg) of the force limit: g = ‖f‖² (M,) for each distinct force f = (C_n u)_i.
+
+    Empty when ``problem.force_limit`` is None. u is the flat MX control vector.
+    """
+    if problem.force_limit is None:
+        return ca.MX(0, 1), np.zeros(0), np.zeros(0)
+    model = problem.model
+    V = problem.controls.force_vectors(u, problem.n_steps, model.n_particles, model.dim)
+    g = ca.sum1(V**2).T
+    M = g.numel()
+    return g, np.full(M, -np.inf), np.full(M, problem.force_limit**2)
+
+
+def single_shooting(problem, u0: np.ndarray, exact_hessian: bool = False) -> Transcribed:
+    """The single-shooting NLP: w = u, f = φ(u) by the rollout, g = the force limit (if any).
+
+    With ``exact_hessian`` the interpreted graph is used (compiled code has first
+    derivatives only); otherwise the compiled φ if the problem is compiled.
+    """
+    sym = problem.symbols
+    if exact_hessian:
+        sym = getattr(problem, "interpreted", problem).symbols
+    u = sym["u"]
+    g, lbg, ubg = force_limit_constraints(problem, u)
+    lbx, ubx = _control_bounds(problem)
+    return Transcribed(nlp={"x": u, "p": sym["p"], "f": sym["phi"], "g": g},
+                       x0=np.asarray(u0, float).copy(), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg,
+                       n_u=problem.n_controls, force_rows=slice(0, lbg.size), name="single_shooting")
+
+
+# ---------------------------------------------------------------------------- progress
+class _Progress(ca.Callback):
+    """IPOPT iteration callback: records φ(u_k) and forwards to the tracker.
+
+    For single shooting the NLP's f is φ(u). For multiple shooting f(w) is not
+    φ(u) away from feasibility, so φ(u_k) is re-evaluated by the rollout. The
+    best iterate is kept only among those meeting the force limit.
+    """
+
+    def __init__(self, tracker: Tracker, tr: Transcribed, n_p: int, rollout_objective: bool,
+                 force_limit: float | None):
         ca.Callback.__init__(self)
-        self.tracker, self.n_u, self.n_p = tracker, n_u, n_p
+        self.tracker, self.tr, self.n_p = tracker, tr, n_p
+        self.rollout_objective = rollout_objective
+        self.limit2 = None if force_limit is None else force_limit**2
         self.stop = None
         self.construct("ipopt_progress", {})
 
@@ -57,19 +158,29 @@ class _Progress(ca.Callback):
     def get_sparsity_in(self, i):
         n = ca.nlpsol_out(i)
         if n in ("x", "lam_x"):
-            return ca.Sparsity.dense(self.n_u)
-        if n in ("lam_p",):
+            return ca.Sparsity.dense(self.tr.n_w)
+        if n in ("g", "lam_g"):
+            return ca.Sparsity.dense(self.tr.n_g)
+        if n == "lam_p":
             return ca.Sparsity.dense(self.n_p)
         if n == "f":
             return ca.Sparsity.dense(1)
         return ca.Sparsity(0, 0)
 
     def eval(self, arg):
-        u = np.asarray(arg[0]).ravel()
-        f = float(arg[1])
+        w = np.asarray(arg[0]).ravel()
+        u = w[:self.tr.n_u].copy()
         t = self.tracker
-        if np.isfinite(f) and f < t.best_f:
-            t.best_f, t.best_u = f, u.copy()
+        if self.rollout_objective:
+            f = float(t.f_fn(u, t.p))
+        else:
+            f = float(arg[1])
+        feasible = True
+        if self.limit2 is not None:
+            g = np.asarray(arg[2]).ravel()[self.tr.force_rows]
+            feasible = g.size == 0 or float(np.max(g)) <= self.limit2 * (1 + 1e-6)
+        if feasible and np.isfinite(f) and f < t.best_f:
+            t.best_f, t.best_u = f, u
         try:
             t.record(f, None, u)
         except StopSolve as stop:
@@ -81,15 +192,20 @@ class _Progress(ca.Callback):
         return [0]
 
 
+# ---------------------------------------------------------------------------- the solver
 @dataclass(frozen=True)
 class Ipopt:
-    """Settings of the IPOPT solver (single shooting).
+    """Settings of the IPOPT solver.
 
     Attributes
     ----------
     max_iter : iteration limit.
     tol : IPOPT's convergence tolerance.
-    hessian : "limited-memory" (default) or "exact".
+    transcription : "single_shooting" (default; decision variables u) or
+        "multiple_shooting" (u and the states q_1 … q_N, dynamics as equality
+        constraints; :mod:`ocp.multiple_shooting`).
+    hessian : None (default: "limited-memory" for single shooting, "exact" for
+        multiple shooting), "limited-memory" or "exact".
     history : limited-memory history length.
     time_limit : seconds, or None.
     verbose : print one line per iteration.
@@ -98,12 +214,20 @@ class Ipopt:
     options : further IPOPT options, e.g. {"mu_strategy": "adaptive"}.
     blas_threads : BLAS threads during the solve.
     codegen : evaluate through generated C, compiled once and cached (default;
-        see :class:`ocp.LBFGS`). False: CasADi's VM.
+        see :class:`ocp.LBFGS`). False: CasADi's VM. Single shooting uses the
+        compiled φ and dφ/du (with the limited-memory Hessian). Multiple
+        shooting builds its own NLP from the step Function and always runs in
+        the VM; its compiled rollout is used only to report φ(u_k).
+
+    Constraints: box bounds ``problem.u_bounds`` become IPOPT's variable bounds;
+    ``problem.force_limit`` F_max becomes ‖f‖² <= F_max² for every distinct
+    force vector f (per particle and step).
     """
 
     max_iter: int = 1000
     tol: float = 1e-8
-    hessian: str = "limited-memory"
+    transcription: str = "single_shooting"
+    hessian: str | None = None
     history: int = 10
     time_limit: float | None = None
     verbose: bool = False
@@ -113,25 +237,38 @@ class Ipopt:
     blas_threads: int | None = 1
     codegen: bool = True
 
-    name = "ipopt"
-
     def __post_init__(self):
         _checks.integer("Ipopt.max_iter", self.max_iter, minimum=0)
         _checks.real("Ipopt.tol", self.tol, positive=True)
         _checks.integer("Ipopt.history", self.history, minimum=1)
         _checks.integer("Ipopt.print_level", self.print_level, minimum=0, maximum=12)
-        if self.hessian not in ("limited-memory", "exact"):
-            raise ValueError(f"Ipopt.hessian must be 'limited-memory' or 'exact', got {self.hessian!r}")
+        if self.transcription not in TRANSCRIPTIONS:
+            raise ValueError(f"Ipopt.transcription must be one of {TRANSCRIPTIONS}, got "
+                             f"{self.transcription!r}{_checks.suggest(str(self.transcription), TRANSCRIPTIONS)}")
+        if self.hessian not in (None, "limited-memory", "exact"):
+            raise ValueError(f"Ipopt.hessian must be 'limited-memory' or 'exact' (or None for the "
+                             f"transcription's default), got {self.hessian!r}")
         if self.time_limit is not None:
             _checks.real("Ipopt.time_limit", self.time_limit, positive=True)
         if not isinstance(self.options, dict):
             raise TypeError("Ipopt.options must be a dict of IPOPT option names to values")
 
+    @property
+    def name(self) -> str:
+        return "ipopt" if self.transcription == "single_shooting" else "ipopt-ms"
+
+    @property
+    def hessian_approximation(self) -> str:
+        """The Hessian actually used: ``hessian``, or the transcription's default."""
+        if self.hessian is not None:
+            return self.hessian
+        return "limited-memory" if self.transcription == "single_shooting" else "exact"
+
     def nlp_options(self) -> dict:
         opts = {
             "ipopt.max_iter": self.max_iter,
             "ipopt.tol": self.tol,
-            "ipopt.hessian_approximation": self.hessian,
+            "ipopt.hessian_approximation": self.hessian_approximation,
             "ipopt.limited_memory_max_history": self.history,
             "ipopt.print_level": self.print_level,
             "ipopt.sb": "yes",
@@ -143,30 +280,37 @@ class Ipopt:
             opts[k if "." in k else f"ipopt.{k}"] = v
         return opts
 
+    def transcribe(self, problem, u0: np.ndarray) -> Transcribed:
+        """The NLP of ``problem`` under this solver's transcription."""
+        exact = self.hessian_approximation == "exact"
+        if self.transcription == "multiple_shooting":
+            from .multiple_shooting import transcribe
+
+            return transcribe(problem, u0)
+        return single_shooting(problem, u0, exact_hessian=exact)
+
     def run(self, problem, u0: np.ndarray) -> Solution:
         tracker = Tracker(problem, None, self.callback, self.verbose, self.name)
-        sym = problem.symbols
-        if self.hessian == "exact":
-            # compiled code (ocp.codegen) has first derivatives only: the exact
-            # Hessian is built from the interpreted graph
-            sym = getattr(problem, "interpreted", problem).symbols
-        nlp = {"x": sym["u"], "p": sym["p"], "f": sym["phi"]}
-        progress = _Progress(tracker, problem.n_controls, problem.layout.size)
+        tr = self.transcribe(problem, u0)
+        progress = _Progress(tracker, tr, problem.layout.size,
+                             rollout_objective=tr.name != "single_shooting",
+                             force_limit=problem.force_limit)
         opts = self.nlp_options()
         opts["iteration_callback"] = progress
         if self.time_limit is not None:
             tracker.time_limit = self.time_limit * 1.05 + 0.5  # IPOPT's own limit acts first
         try:
-            solver = ca.nlpsol("keyframe_ipopt", "ipopt", nlp, opts)
+            solver = ca.nlpsol(f"keyframe_ipopt_{tr.name}", "ipopt", tr.nlp, opts)
         except RuntimeError as exc:
             raise ValueError(f"IPOPT rejected its options: {exc}") from None
-        args = {"x0": u0, "p": problem.parameters}
-        if problem.u_bounds is not None:
-            args["lbx"], args["ubx"] = problem.u_bounds
+        args = {"x0": tr.x0, "p": problem.parameters, "lbx": tr.lbx, "ubx": tr.ubx}
+        if tr.n_g:
+            args["lbg"], args["ubg"] = tr.lbg, tr.ubg
+        res = None
         with threadpool_limits(limits=self.blas_threads):
             try:
                 res = solver(**args)
-                u_final = np.asarray(res["x"]).ravel()
+                u_final = np.asarray(res["x"]).ravel()[:tr.n_u]
             except KeyboardInterrupt:
                 progress.stop = Status.INTERRUPTED
                 u_final = None
@@ -181,10 +325,19 @@ class Ipopt:
         n_eval = sum(v for k, v in stats.items() if k.startswith("n_call_nlp_") and isinstance(v, int))
         if u_final is not None:
             f = float(problem.functions["objective"](u_final, problem.parameters))
-            if np.isfinite(f) and f <= tracker.best_f:
+            constrained = tr.n_g > 0
+            if constrained and status is Status.CONVERGED:
+                # the converged point is feasible; an earlier iterate with a lower φ was not
+                tracker.best_f, tracker.best_u = f, u_final
+            elif np.isfinite(f) and f <= tracker.best_f:
                 tracker.best_f, tracker.best_u = f, u_final
         keep = {"return_status": ret, "message": ret, "iter_count": stats.get("iter_count", 0),
                 "time_evaluation": t_eval, "n_evaluations": n_eval,
-                "t_wall_total": stats.get("t_wall_total")}
+                "t_wall_total": stats.get("t_wall_total"), "transcription": tr.name,
+                "hessian": self.hessian_approximation, "n_variables": tr.n_w, "n_constraints": tr.n_g}
+        if res is not None and tr.n_g:
+            g = np.asarray(res["g"]).ravel()
+            viol = np.maximum(np.maximum(tr.lbg - g, g - tr.ubg), 0.0)
+            keep["constraint_violation"] = float(viol.max()) if viol.size else 0.0
         keep.update({k: v for k, v in stats.items() if k.startswith(("t_wall_nlp_", "n_call_nlp_"))})
         return tracker.solution(status, stats.get("iter_count", len(tracker.history) - 1), u_final, keep)

@@ -68,6 +68,12 @@ class LBFGS:
             raise TypeError("LBFGS.callback must be callable or None")
 
     def run(self, problem, u0: np.ndarray) -> Solution:
+        if getattr(problem, "force_limit", None) is not None:
+            raise ValueError(f"L-BFGS-B handles box bounds only and cannot impose the force limit "
+                             f"‖(C_n u)_i‖ <= {problem.force_limit} (problem.force_limit). Solve with "
+                             "ocp.Ipopt() (either transcription), or replace the limit by box bounds: "
+                             "problem.replace(force_limit=None, u_bounds=(-F, F)) with "
+                             "F = force_limit / sqrt(dim) keeps every force inside the ball")
         tracker = Tracker(problem, self.time_limit, self.callback, self.verbose, self.name)
 
         def fun(u):

@@ -49,6 +49,10 @@ class KeyframeProblem:
     controls : the control map C (default :class:`ocp.PerParticleForces`).
     base : the ``base`` option of ``Function.mapaccum`` (>= 2; steps unrolled per
         loop level; default 10).
+    force_limit : None, or F_max > 0 [N]: the nonlinear constraint ‖(C_n u)_i‖ <= F_max
+        on the force of every particle i at every step n (see
+        ``ControlMap.force_vectors``). Only :class:`ocp.Ipopt` imposes it;
+        :class:`ocp.LBFGS` refuses such a problem.
 
     Attributes
     ----------
@@ -59,7 +63,7 @@ class KeyframeProblem:
 
     def __init__(self, model, x0, v0, n_steps: int, dt: float, keyframes: Sequence[Keyframe],
                  alpha: float = 1e-3, u_bounds=None, controls: ControlMap | None = None,
-                 base: int = 10):
+                 base: int = 10, force_limit: float | None = None):
         for attr in ("n_particles", "dim", "masses", "n_state", "step_function"):
             if not hasattr(model, attr):
                 raise TypeError(f"model must meet the model protocol (models.protocol); it has no {attr!r}")
@@ -91,6 +95,8 @@ class KeyframeProblem:
         self.u_shape = tuple(self.controls.shape(self.n_steps, n, d))
         self.n_controls = int(np.prod(self.u_shape))
         self.u_bounds = self._bounds(u_bounds)
+        self.force_limit = (None if force_limit is None
+                            else _checks.real("force_limit", force_limit, positive=True))
         targets = [kf.target_vector(model) for kf in keyframes]
         self.layout = Parameters(model.n_state, tuple(t.size for t in targets))
         self.parameters = self.layout.pack(_pack_state(self.x0, self.v0), self.alpha,
@@ -212,7 +218,7 @@ class KeyframeProblem:
                     keyframes=self.keyframes, alpha=self.alpha,
                     u_bounds=None if self.u_bounds is None else (self.u_bounds[0].reshape(self.u_shape),
                                                                   self.u_bounds[1].reshape(self.u_shape)),
-                    controls=self.controls, base=self.base)
+                    controls=self.controls, base=self.base, force_limit=self.force_limit)
         unknown = set(changes) - set(args)
         if unknown:
             key = sorted(unknown)[0]
