@@ -224,6 +224,16 @@ class ShapeKeyframe(Keyframe):
     (orthonormalised) axes ``plane[1]`` and ``plane[2]``; y_i are the in-plane
     coordinates and the squared out-of-plane distance is added to P.
 
+    Being inside does not mean *forming* the shape: a flock may crowd into one
+    arm of a cross. With ``fill`` = f > 0 the agents' in-plane mean ȳ and
+    covariance Σ_y are also drawn to those of the region (μ_R, Σ_R of the
+    uniform distribution over it):
+
+        c_n += f · m · (‖ȳ − μ_R‖² + ‖Σ_y − Σ_R‖²_F / tr Σ_R)      [m²]
+
+    with m the number of agents; smooth, and zero for a flock spread like the
+    region. μ_R and Σ_R are parameters too (computed on a 400×400 grid).
+
     Parameters
     ----------
     step : n.
@@ -231,6 +241,8 @@ class ShapeKeyframe(Keyframe):
     weight : w.
     plane : 3-D only: (origin, axis_1, axis_2), each (3,); default the z = 0 plane.
     particles : None (all) or 1-D integer indices of the agents to constrain.
+    fill : f >= 0, weight of the moment-matching term that spreads the agents
+        over the region (0, the default, is the seed's pure outside-distance term).
     """
 
     step: int
@@ -238,6 +250,7 @@ class ShapeKeyframe(Keyframe):
     weight: float = 1.0
     plane: object = None
     particles: object = None
+    fill: float = 0.0
     halfplanes: tuple = field(init=False, repr=False)
     polygons: tuple = field(init=False, repr=False)
 
@@ -252,6 +265,7 @@ class ShapeKeyframe(Keyframe):
         hp = tuple(_convex_halfplanes(f"ShapeKeyframe.polygon[{k}]", p) for k, p in enumerate(polys))
         object.__setattr__(self, "halfplanes", hp)
         object.__setattr__(self, "polygons", tuple(np.asarray(p, float) for p in polys))
+        _checks.real("ShapeKeyframe.fill", self.fill, nonnegative=True)
         if self.plane is not None:
             o, a1, a2 = (_checks.array("ShapeKeyframe.plane", p, (3,)) for p in self.plane)
             e1 = a1 / np.linalg.norm(a1)
@@ -276,10 +290,25 @@ class ShapeKeyframe(Keyframe):
             return np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
         return self.plane
 
+    def region_moments(self) -> tuple[np.ndarray, np.ndarray]:
+        """(μ_R (2,), Σ_R (2, 2)): mean and covariance of the uniform distribution on the region."""
+        allv = np.vstack(self.polygons)
+        lo, hi = allv.min(0), allv.max(0)
+        g = (np.arange(400) + 0.5) / 400
+        Y = np.stack(np.meshgrid(lo[0] + g * (hi[0] - lo[0]), lo[1] + g * (hi[1] - lo[1])), -1).reshape(-1, 2)
+        inside = np.zeros(len(Y), bool)
+        for h in self.halfplanes:
+            inside |= np.all(Y @ h[:, :2].T - h[:, 2] <= 0, axis=1)
+        Y = Y[inside]
+        return Y.mean(0), np.cov(Y.T, bias=True)
+
     def target_vector(self, model):
         parts = [h.ravel() for h in self.halfplanes]
         if model.dim == 3:
             parts += list(self._plane())
+        if self.fill > 0:
+            mu, cov = self.region_moments()
+            parts += [mu, cov.ravel()]
         return np.concatenate(parts)
 
     def cost(self, X, V, target, masses, sel):
@@ -294,6 +323,7 @@ class ShapeKeyframe(Keyframe):
             R = Y - ca.repmat(o, 1, n_sel)
             Y2 = ca.vertcat(ca.mtimes(e1.T, R), ca.mtimes(e2.T, R))
             out_of_plane = ca.mtimes(ca.cross(e1, e2).T, R) ** 2
+            off += 9
         else:
             Y2, out_of_plane = Y, 0
         p = []
@@ -314,4 +344,11 @@ class ShapeKeyframe(Keyframe):
                         term = term * pk
                 den = den + term
             P = num / (den + 1e-12)
-        return ca.sum2(P + out_of_plane)
+        c = ca.sum2(P + out_of_plane)
+        if self.fill > 0:
+            mu, cov = target[off:off + 2], ca.reshape(target[off + 2:off + 6], 2, 2)
+            mean = ca.sum2(Y2) / n_sel
+            D = Y2 - ca.repmat(mean, 1, n_sel)
+            cov_y = ca.mtimes(D, D.T) / n_sel
+            c = c + self.fill * n_sel * (ca.sumsqr(mean - mu) + ca.sumsqr(cov_y - cov) / ca.trace(cov))
+        return c

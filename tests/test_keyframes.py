@@ -79,3 +79,16 @@ def test_changing_a_target_reuses_the_structure():
     b = a.replace(keyframes=[ocp.CenterOfMassKeyframe(3, [0.0, 2.0])])
     assert a.layout == b.layout
     assert a.parameters.size == b.parameters.size and not np.allclose(a.parameters, b.parameters)
+
+
+def test_fill_term_is_zero_for_agents_spread_like_the_region_and_positive_when_crowded():
+    kf = ocp.ShapeKeyframe(0, SQUARE, fill=1.0)
+    mu, cov = kf.region_moments()
+    np.testing.assert_allclose(mu, [1.0, 1.0], atol=1e-9)
+    np.testing.assert_allclose(cov, np.diag([1 / 3, 1 / 3]), atol=1e-5)  # side²/12
+    g = (np.arange(20) + 0.5) / 20 * 2.0
+    spread = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    assert phi_at(spread, kf)[0] < 1e-3
+    crowded = 0.1 * (spread - 1.0) + 1.0  # all inside, but in the middle
+    assert phi_at(crowded, ocp.ShapeKeyframe(0, SQUARE))[0] == 0.0
+    assert phi_at(crowded, kf)[0] > 1.0
