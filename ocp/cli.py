@@ -108,8 +108,12 @@ def _solve(scenario, solver_name: str, args, result_path: Path, *, u0=None, prev
     from .progress import Progress
     from .results import Result, save_result
 
-    problem = scenario.problem
     solver_probe = scenario.solver(solver_name, max_iter=args.max_iter, time_limit=args.time_limit)
+    if getattr(solver_probe, "codegen", False):
+        # Compile once (cached on disk) so that progress lines and periodic saves, which
+        # simulate the best iterate, run as fast as the solver's own evaluations.
+        scenario = scenario.with_problem(scenario.problem.compile())
+    problem = scenario.problem
 
     def periodic(progress):
         partial = Result.from_controls(scenario, progress.best_u, status="RUNNING", solver=solver_name,

@@ -179,7 +179,9 @@ def plot_keyframe_errors(problem, trajectories: dict, path=None):
     """Each keyframe's error evaluated at every step, per trajectory (controlled vs not).
 
     For keyframe k, the curve shows √(c_k(q_n)/m_k) for all n: how far the
-    system is from that keyframe over time; its target step is marked.
+    system is from that keyframe over time [m, or m/s for velocity targets].
+    One colour per keyframe, one line style per trajectory (the first solid);
+    a dotted line and a dot mark the keyframe's own step.
     """
     import casadi as ca
 
@@ -187,18 +189,29 @@ def plot_keyframe_errors(problem, trajectories: dict, path=None):
     ax = fig.subplots()
     kfs = problem.keyframes
     err = problem.functions["keyframe_errors"]
-    for label, traj in trajectories.items():
+    styles = ["-", "--", ":", "-."]
+    lowest = np.inf
+    for k, kf in enumerate(kfs):
+        ax.axvline(kf.step * problem.dt, color=f"C{k % 10}", ls=":", lw=0.8)
+    for j, (label, traj) in enumerate(trajectories.items()):
         Q = traj.q
         curves = np.zeros((len(kfs), Q.shape[0]))
         for n in range(Q.shape[0]):
             Qn = np.repeat(Q[n][:, None], Q.shape[0], axis=1)
             curves[:, n] = np.asarray(err(ca.DM(Qn), problem.parameters)).ravel()
         for k, kf in enumerate(kfs):
-            line, = ax.plot(traj.times, curves[k], label=f"{label}: keyframe {k} (step {kf.step})")
-            ax.axvline(kf.step * problem.dt, color=line.get_color(), ls=":", lw=0.8)
+            color = f"C{k % 10}"
+            ax.plot(traj.times, curves[k], styles[j % len(styles)], color=color,
+                    label=f"{label}: keyframe {k} (step {kf.step})")
+            ax.plot(traj.times[kf.step], curves[k, kf.step], "o", color=color, ms=4)
+        lowest = min(lowest, float(np.min(curves)) if curves.size else np.inf)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("keyframe error [m]")
-    ax.set_yscale("symlog", linthresh=1e-3)
+    if lowest > 0:
+        ax.set_yscale("log")
+    else:  # an error of exactly zero (inside a shape) needs a linear part near 0
+        ax.set_yscale("symlog", linthresh=1e-3)
+    ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
     if path is not None:
