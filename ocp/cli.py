@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import os
 import signal
 import sys
 import time
@@ -249,7 +250,8 @@ def _table(results: dict) -> str:
         rows.append((name, r.status, str(r.iterations), str(r.n_evaluations), f"{r.wall_time:.2f}",
                      f"{r.objective:.6g}", " ".join(f"{e:.3g}" for e in r.keyframe_errors)))
     widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(c.ljust(w) if i in (0, 1, 6) else c.rjust(w) for i, (c, w) in enumerate(zip(row, widths)))
+    lines = ["  ".join(c.ljust(w) if i in (0, 1, 6) else c.rjust(w)
+                       for i, (c, w) in enumerate(zip(row, widths))).rstrip()
              for row in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(lines)
@@ -316,7 +318,10 @@ def cmd_codegen(args) -> int:
         raise ValueError(f"the C export (ocp.codegen) is not available in this installation: {exc}") from None
     written = codegen.export(scenario.problem, args.dir)
     _say(f"wrote the standalone C export of {scenario.name} to {args.dir}")
-    if isinstance(written, (list, tuple)):
+    if isinstance(written, dict):
+        for role, p in written.items():
+            _say(f"  {role}: {p}")
+    elif isinstance(written, (list, tuple)):
         for p in written:
             _say(f"  {p}")
     elif written is not None:
@@ -351,12 +356,12 @@ def _smoke_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--smoke", action="store_true", help="use the scenario's [smoke] sizes (as OCP_SMOKE=1)")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(prog: str = "keyframe") -> argparse.ArgumentParser:
     from .scenario import available_solvers
 
     raw = argparse.RawDescriptionHelpFormatter
     parser = argparse.ArgumentParser(
-        prog="keyframe", formatter_class=raw, epilog=_EPILOG_MAIN,
+        prog=prog, formatter_class=raw, epilog=_EPILOG_MAIN,
         description="Keyframe control of particle systems (Wojtan, Mucha & Turk 2006): solve, compare, "
                     "simulate and export scenarios described in TOML files.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -433,15 +438,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv=None) -> int:
+def main(argv=None, prog: str = "keyframe") -> int:
     """Entry point of ``keyframe`` and ``python -m ocp``; returns the exit code."""
     try:
-        parser = build_parser()
+        parser = build_parser(prog)
         args = parser.parse_args(argv)
         return args.func(args)
     except KeyboardInterrupt:
         _warn("interrupted")
         return EXIT_INTERRUPTED
+    except BrokenPipeError:  # e.g. `keyframe compare ... | head`: the reader left; not an error
+        with contextlib.suppress(OSError):
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        return EXIT_OK
     except (ValueError, TypeError, FileNotFoundError, ImportError) as exc:
         _warn(f"error: {exc}")
         return EXIT_ERROR
