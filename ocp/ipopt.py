@@ -272,6 +272,9 @@ class Ipopt:
             "ipopt.limited_memory_max_history": self.history,
             "ipopt.print_level": self.print_level,
             "ipopt.sb": "yes",
+            # IPOPT relaxes bounds by 1e-8 relative while it iterates; project the
+            # final point back so that u_bounds hold exactly, as with L-BFGS-B
+            "ipopt.honor_original_bounds": "yes",
             "print_time": False,
         }
         if self.time_limit is not None:
@@ -325,12 +328,12 @@ class Ipopt:
         n_eval = sum(v for k, v in stats.items() if k.startswith("n_call_nlp_") and isinstance(v, int))
         if u_final is not None:
             f = float(problem.functions["objective"](u_final, problem.parameters))
-            constrained = tr.n_g > 0
-            if constrained and status is Status.CONVERGED:
-                # the converged point is feasible; an earlier iterate with a lower φ was not
+            if status is Status.CONVERGED or (np.isfinite(f) and f <= tracker.best_f):
+                # converged: the final point, projected onto the bounds and meeting the
+                # constraints, wins over an earlier iterate that was (slightly) outside them
                 tracker.best_f, tracker.best_u = f, u_final
-            elif np.isfinite(f) and f <= tracker.best_f:
-                tracker.best_f, tracker.best_u = f, u_final
+        if tracker.best_u is not None and problem.u_bounds is not None:
+            tracker.best_u = np.clip(tracker.best_u, *problem.u_bounds)  # IPOPT's relaxed bounds
         keep = {"return_status": ret, "message": ret, "iter_count": stats.get("iter_count", 0),
                 "time_evaluation": t_eval, "n_evaluations": n_eval,
                 "t_wall_total": stats.get("t_wall_total"), "transcription": tr.name,
