@@ -14,6 +14,7 @@ from ._tracking import Iterate
 from .adjoint import adjoint_gradient
 from .coarse_to_fine import CoarseToFine, solve_coarse_to_fine, transfer_controls
 from .controls import ControlMap, PerParticleForces, SharedForce, SplineForces, SubsetForces
+from .errors import DivergenceError, StabilityWarning
 from .export import export_result
 from .ipopt import Ipopt
 from .keyframes import CenterOfMassKeyframe, Keyframe, ShapeKeyframe, StateKeyframe
@@ -29,6 +30,7 @@ __all__ = [
     "CenterOfMassKeyframe",
     "CoarseToFine",
     "ControlMap",
+    "DivergenceError",
     "Ipopt",
     "Iterate",
     "Keyframe",
@@ -42,6 +44,7 @@ __all__ = [
     "Solution",
     "SplineForces",
     "StateKeyframe",
+    "StabilityWarning",
     "Status",
     "SubsetForces",
     "Trajectory",

@@ -111,9 +111,16 @@ class Tracker:
         if u is None:
             u = np.zeros(problem.n_controls)
         wall = self.elapsed()
-        traj = problem.simulate(u)
+        traj = problem.simulate(u, check=False)
         f = float(self.f_fn(u, self.p))
         stats = dict(stats or {})
+        if self.n_nonfinite and self.last[0] is not None:
+            step = problem.first_nonfinite_step(self.last[0])
+            if step is not None:
+                stats["first_nonfinite_step"] = step
+                stats["message"] = (f"{stats.get('message', '')}; a trial rollout diverged at step {step} "
+                                    f"(t = {step * problem.dt:g} s): a smaller dt or an implicit "
+                                    "integrator avoids this").lstrip("; ")
         stats.setdefault("time_evaluation", self.t_eval)
         stats["time_optimizer"] = max(wall - stats["time_evaluation"], 0.0)
         stats["optimizer_share"] = stats["time_optimizer"] / wall if wall > 0 else 0.0

@@ -12,7 +12,7 @@ for the same recursion written out).
 
 from __future__ import annotations
 
-import dataclasses
+import warnings
 from typing import Sequence
 
 import casadi as ca
@@ -20,6 +20,7 @@ import numpy as np
 
 from . import _checks
 from .controls import ControlMap, PerParticleForces
+from .errors import DivergenceError, StabilityWarning
 from .keyframes import Keyframe
 from .objective import Parameters, keyframe_costs, objective
 from .rollout import build_rollout, check_step
@@ -101,9 +102,23 @@ class KeyframeProblem:
         self.layout = Parameters(model.n_state, tuple(t.size for t in targets))
         self.parameters = self.layout.pack(_pack_state(self.x0, self.v0), self.alpha,
                                            [kf.weight for kf in keyframes], targets)
+        self._warn_if_unstable()
         self._build()
 
     # ------------------------------------------------------------------ construction
+    def _warn_if_unstable(self):
+        estimate = getattr(self.model, "max_stable_dt", None)
+        if not callable(estimate):
+            return
+        dt_max = float(estimate())
+        if self.dt > dt_max:
+            warnings.warn(StabilityWarning(
+                f"dt = {self.dt:g} s exceeds {type(self.model).__name__}.max_stable_dt() = {dt_max:.3g} s, "
+                "the estimated stability limit of explicit integration for its stiffest force: the "
+                f"rollout will likely diverge. Use dt <= {dt_max:.3g} s, softer forces, or an implicit "
+                "integrator where the model has one (e.g. models.Cloth(integrator='implicit_euler'))."),
+                stacklevel=3)
+
     def _bounds(self, u_bounds):
         if u_bounds is None:
             return None
@@ -178,12 +193,38 @@ class KeyframeProblem:
         return g.reshape(np.shape(u)) if np.ndim(u) > 1 else g
 
     # ------------------------------------------------------------------ evaluation
-    def simulate(self, u=None) -> Trajectory:
-        """Roll out q_0 … q_N under controls u (zeros if None)."""
+    def simulate(self, u=None, check: bool = True) -> Trajectory:
+        """Roll out q_0 … q_N under controls u (zeros if None).
+
+        With ``check`` a rollout that becomes NaN or inf raises
+        :class:`ocp.DivergenceError` naming the first bad step.
+        """
         Q = np.asarray(self.functions["simulate"](self.flat_u(u), self.parameters)).T
+        if check:
+            self._check_finite(Q)
         nd = self.model.n_particles * self.model.dim
         shape = (self.n_steps + 1, self.model.n_particles, self.model.dim)
         return Trajectory(Q[:, :nd].reshape(shape).copy(), Q[:, nd:].reshape(shape).copy(), self.dt)
+
+    def _check_finite(self, Q):
+        bad = ~np.all(np.isfinite(Q), axis=1)
+        if bad.any():
+            n = int(np.argmax(bad))
+            estimate = getattr(self.model, "max_stable_dt", None)
+            hint = (f" (the model's stability estimate is dt <= {float(estimate()):.3g} s)"
+                    if callable(estimate) else "")
+            raise DivergenceError(
+                f"the rollout diverged: state q_{n} at step {n} (t = {n * self.dt:g} s) is NaN or inf. "
+                f"Use a smaller dt than {self.dt:g} s{hint}, or an implicit integrator "
+                "(models.Cloth(integrator='implicit_euler')), or smaller controls.", n)
+
+    def first_nonfinite_step(self, u) -> int | None:
+        """The first step n whose state is NaN or inf under u, or None if the rollout is finite."""
+        try:
+            self.simulate(u)
+        except DivergenceError as exc:
+            return exc.step
+        return None
 
     def objective(self, u) -> float:
         """φ(u) (float)."""

@@ -1,0 +1,17 @@
+"""Errors and warnings of :mod:`ocp` that users may want to catch by type."""
+
+from __future__ import annotations
+
+__all__ = ["DivergenceError", "StabilityWarning"]
+
+
+class DivergenceError(ValueError):
+    """A rollout produced NaN or inf. ``step`` is the first step n whose state q_n is not finite."""
+
+    def __init__(self, message: str, step: int):
+        super().__init__(message)
+        self.step = step
+
+
+class StabilityWarning(UserWarning):
+    """The chosen dt exceeds the model's explicit-integration stability estimate."""
