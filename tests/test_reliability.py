@@ -1,0 +1,144 @@
+"""Reliability: solver faults and divergence end in a Solution with a clear status
+and the best iterate found, never an exception that loses the controls; the same
+problem gives bitwise-identical results across runs and processes.
+
+One documented test per case of the reliability issue (files and the codegen
+cache are covered in test_results.py and test_codegen.py).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+import textwrap
+import warnings
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import models
+import ocp
+
+
+class LogSpring:
+    """A one-particle model whose force −k·log(1 + x) is NaN for x < −1.
+
+    Meets the model protocol. Large controls push the particle past x = −1, so
+    a line search that overshoots meets NaN: the case "NaN inside a line search".
+    """
+
+    n_particles, dim, n_state = 1, 1, 2
+    masses = np.ones(1)
+
+    def step_function(self, dt):
+        q, u = ca.MX.sym("q", 2), ca.MX.sym("u", 1)
+        v = q[1] + dt * (-3.0 * ca.log(1 + q[0]) + u)
+        return ca.Function("f", [q, u], [ca.vertcat(q[0] + dt * v, v)], ["q", "u"], ["q_next"])
+
+
+def log_spring_problem(target=-0.9):
+    return ocp.KeyframeProblem(LogSpring(), [[0.0]], [[0.0]], 20, 0.1,
+                               [ocp.StateKeyframe(20, x=[[target]], weight=10.0)], alpha=1e-6)
+
+
+@pytest.mark.parametrize("solver", [ocp.LBFGS(codegen=False, max_iter=300), ocp.Ipopt(codegen=False, max_iter=300)],
+                         ids=["lbfgs", "ipopt"])
+def test_nan_inside_the_line_search_keeps_the_best_finite_iterate(solver):
+    # the target x = -5 lies past the singularity at x = -1: trial steps overshoot into NaN
+    problem = log_spring_problem(target=-5.0)
+    seen = []
+    sol = ocp.solve(problem, dataclasses.replace(solver, callback=lambda it: seen.append(it.objective)))
+    if isinstance(solver, ocp.LBFGS):
+        assert sol.stats["n_nonfinite"] >= 1  # the case really happened
+    assert sol.status in (ocp.Status.CONVERGED, ocp.Status.MAX_ITERATIONS)
+    assert np.all(np.isfinite(sol.u)) and np.isfinite(sol.objective)
+    assert sol.objective < 0.05 * problem.objective(None)
+    assert sol.objective <= min(seen) + 1e-9
+
+
+def test_divergent_rollout_names_the_first_bad_step_and_the_fix():
+    model = models.FreeParticles(1, 1, drag=30.0)
+    with pytest.warns(ocp.StabilityWarning, match=r"exceeds FreeParticles.max_stable_dt\(\)"):
+        problem = ocp.KeyframeProblem(model, [[0.0]], [[1.0]], 800, 0.2, [ocp.StateKeyframe(800, x=[[1.0]])])
+    with pytest.raises(ocp.DivergenceError, match=r"step 440 .* smaller dt .* implicit") as info:
+        problem.simulate()
+    assert info.value.step == 440
+    sol = ocp.solve(problem, ocp.LBFGS(codegen=False))
+    assert sol.status is ocp.Status.NONFINITE
+    assert sol.stats["first_nonfinite_step"] == 440
+    assert "smaller dt" in sol.stats["message"]
+
+
+def test_stable_dt_gives_no_warning():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ocp.KeyframeProblem(models.Flock(4), np.zeros((4, 2)) + np.arange(4)[:, None], np.zeros((4, 2)), 5, 0.1,
+                            [ocp.CenterOfMassKeyframe(5, [0.0, 0.0])])
+
+
+@pytest.mark.parametrize("solver", [ocp.LBFGS(codegen=False, max_iter=3), ocp.Ipopt(codegen=False, max_iter=3)],
+                         ids=["lbfgs", "ipopt"])
+def test_iteration_limit_returns_the_best_iterate(solver):
+    problem = log_spring_problem(target=-0.5)
+    sol = ocp.solve(problem, solver)
+    assert sol.status is ocp.Status.MAX_ITERATIONS
+    assert sol.iterations == 3
+    assert np.isfinite(sol.objective) and sol.objective < problem.objective(None)
+
+
+def slow_problem():
+    flock = models.Flock(30, seed=4)
+    x0, v0 = flock.initial_state()
+    return ocp.KeyframeProblem(flock, x0, v0, 60, 0.1, [ocp.CenterOfMassKeyframe(60, [5.0, 5.0])])
+
+
+@pytest.mark.parametrize("solver", [ocp.LBFGS(codegen=False, time_limit=1.0, max_iter=100000, gtol=0, ftol=0),
+                                    ocp.Ipopt(codegen=False, time_limit=1.0, max_iter=100000, tol=1e-30)],
+                         ids=["lbfgs", "ipopt"])
+def test_time_limit_stops_with_the_best_iterate(solver):
+    problem = slow_problem()
+    sol = ocp.solve(problem, solver)
+    assert sol.status is ocp.Status.TIME_LIMIT
+    assert sol.wall_time < 10.0
+    assert sol.objective < 0.5 * problem.objective(None)
+
+
+def test_ipopt_failure_is_a_status_not_an_exception():
+    # an unavailable linear solver makes IPOPT fail at start-up
+    problem = log_spring_problem(target=-0.5)
+    sol = ocp.solve(problem, ocp.Ipopt(codegen=False, options={"linear_solver": "ma57"}))
+    assert sol.status is ocp.Status.FAILED
+    assert np.all(np.isfinite(sol.u))
+    assert sol.stats["return_status"]
+
+
+def test_same_problem_gives_bitwise_identical_controls_in_one_process():
+    a = ocp.solve(slow_problem(), ocp.LBFGS(codegen=False, max_iter=15))
+    b = ocp.solve(slow_problem(), ocp.LBFGS(codegen=False, max_iter=15))
+    assert a.u.tobytes() == b.u.tobytes()
+    assert a.x.tobytes() == b.x.tobytes()
+
+
+SCRIPT = textwrap.dedent("""
+    import hashlib, models, ocp
+    flock = models.Flock(30, seed=4)
+    x0, v0 = flock.initial_state()
+    problem = ocp.KeyframeProblem(flock, x0, v0, 60, 0.1, [ocp.CenterOfMassKeyframe(60, [5.0, 5.0])])
+    sol = ocp.solve(problem, ocp.LBFGS(codegen={codegen}, max_iter=15))
+    print(hashlib.sha256(sol.u.tobytes() + sol.x.tobytes()).hexdigest())
+""")
+
+
+@pytest.mark.parametrize("codegen", [False, True], ids=["vm", "compiled"])
+def test_same_problem_gives_bitwise_identical_results_across_processes(codegen, tmp_path, monkeypatch):
+    monkeypatch.setenv("OCP_CACHE_DIR", str(tmp_path / "cache"))
+    digests = {subprocess.run([sys.executable, "-c", SCRIPT.format(codegen=codegen)], check=True,
+                              capture_output=True, text=True).stdout.strip() for _ in range(2)}
+    assert len(digests) == 1
+    inproc = ocp.solve(slow_problem(), ocp.LBFGS(codegen=False, max_iter=15))
+    import hashlib
+
+    if not codegen:
+        assert digests == {hashlib.sha256(inproc.u.tobytes() + inproc.x.tobytes()).hexdigest()}
