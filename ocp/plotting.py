@@ -277,6 +277,7 @@ def animate(trajectory, path, keyframes=(), *, faces=None, fps: int = 20, stride
         ax.set_xlim(lo[0] - pad, hi[0] + pad)
         ax.set_ylim(lo[1] - pad, hi[1] + pad)
         ax.set_zlim(lo[2] - pad, hi[2] + pad)
+        ax.set_box_aspect(tuple(np.maximum(hi - lo + 2 * pad, 0.25 * (hi - lo).max())))  # true proportions
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
         ax.set_zlabel("z [m]")

@@ -87,7 +87,6 @@ Every keyframe takes ``weight`` (w >= 0, default 1).
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import inspect
 import os
 import re
