@@ -158,12 +158,13 @@ class Flock:
         ω² ≈ 4 k_sep / (ε² m_min), and symplectic Euler is stable for ω·dt < 2,
         giving dt < ε √(m_min / k_sep). Drag adds dt < 2 m_min / c.
         """
-        m = float(np.min(self.masses))
+        m = np.float64(np.min(self.masses))
         limits = [np.inf]
-        if self.separation_strength > 0:
-            limits.append(self.separation_softening * np.sqrt(m / self.separation_strength))
-        if self.drag > 0:
-            limits.append(2 * m / self.drag)
+        with np.errstate(over="ignore", divide="ignore"):
+            if self.separation_strength > 0:
+                limits.append(self.separation_softening * np.sqrt(m / self.separation_strength))
+            if self.drag > 0:
+                limits.append(2 * m / self.drag)
         return float(min(limits))
 
     def step_function(self, dt: float) -> ca.Function:

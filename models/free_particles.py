@@ -61,7 +61,8 @@ class FreeParticles:
 
     def max_stable_dt(self) -> float:
         """Largest dt [s] for which explicit drag does not overshoot: dt < 2 m_min / c."""
-        return float(2 * np.min(self.masses) / self.drag) if self.drag > 0 else float("inf")
+        with np.errstate(over="ignore", divide="ignore"):
+            return float(np.float64(2 * np.min(self.masses)) / self.drag) if self.drag > 0 else float("inf")
 
     def step_function(self, dt: float) -> ca.Function:
         """Symplectic-Euler step f(q, u) -> q_next (see :mod:`models.integrators`)."""
