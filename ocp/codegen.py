@@ -53,12 +53,16 @@ __all__ = [
     "generate_source",
 ]
 
-#: Optimisation flags used unless ``flags`` is given. ``-O3 -march=native`` measured
-#: no faster than ``-O2`` on φ + dφ/du of a 100-agent flock over 200 steps (124 vs
-#: 131 ms CPU, noise level) and lets the compiler contract a*b+c into FMAs, which
-#: moves results by ~1e-12 relative; ``-O1`` was ~10 % slower. So the default stays
-#: portable and bit-identical to the virtual machine.
-DEFAULT_FLAGS: tuple[str, ...] = ("-O2",)
+#: Optimisation flags used unless ``flags`` is given (measurements in benchmarks/README.md).
+#: ``-fno-semantic-interposition`` lets the compiler inline CasADi's small helpers
+#: (``casadi_sq``, ``casadi_fmax``, …), which are exported symbols of the shared
+#: library and were otherwise called through the PLT from every kernel evaluation:
+#: 1.5× faster simulation of a 100-agent flock. ``-O3`` adds ~10 % over ``-O2``.
+#: Neither reorders floating-point arithmetic, so results stay bit-identical to
+#: the virtual machine. ``-march=native`` gained < 5 % and, without
+#: ``-ffp-contract=off``, contracts a*b+c into FMAs (~1e-12 relative changes);
+#: ``-ffast-math`` breaks the round-off equality and is never used.
+DEFAULT_FLAGS: tuple[str, ...] = ("-O3", "-fno-semantic-interposition")
 _LINK_FLAGS = ("-fPIC", "-shared")
 _FUNCTIONS = ("simulate", "objective", "objective_gradient", "keyframe_errors")
 _LIBRARY = "keyframe_ocp"  # CodeGenerator name: prefix of the library's exported helper symbols
@@ -163,7 +167,8 @@ def compile_problem(problem, *, compiler=None, flags=None, cache_dir=None):
     compiler : C compiler command, a string ("gcc", "ccache gcc") or an argv
         list; default ``$CC``, else the first of cc, gcc, clang on PATH.
     flags : optimisation flags, a string or a sequence (default
-        :data:`DEFAULT_FLAGS`, ``-O2``); ``-fPIC -shared`` are always added.
+        :data:`DEFAULT_FLAGS`, ``-O3 -fno-semantic-interposition``); ``-fPIC -shared``
+        are always added.
         ``-march=native`` is safe to cache: the key includes the host CPU.
     cache_dir : cache folder (default ``$OCP_CACHE_DIR``, else
         ``~/.cache/keyframe-ocp/codegen``). If it cannot be written, a warning

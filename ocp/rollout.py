@@ -101,12 +101,15 @@ def _adjoint_sweep(step: ca.Function, n_steps: int, base: int, names: tuple) -> 
 def build_rollout(step: ca.Function, n_steps: int, base: int = 10) -> ca.Function:
     """``rollout(q0 (n_state,), U (n_force, N)) -> Q (n_state, N)``, states 1..N.
 
-    A ``mapaccum`` of the step whose reverse derivative is the explicit backward
-    sweep of the module docstring.
+    A ``mapaccum`` of the step, wrapped in a Function (never inlined, so its
+    call node stays in the caller's graph) whose reverse derivative is the
+    explicit backward sweep of the module docstring.
     """
     step = _single_output(step)
+    n_state, n_force = step.nnz_in(0), step.nnz_in(1)
     i0, i1, o0 = step.name_in(0), step.name_in(1), step.name_out(0)
     names = ([i0, i1, f"out_{o0}", f"adj_{o0}"], [f"adj_{i0}", f"adj_{i1}"])
-    adjoint = _adjoint_sweep(step, n_steps, base, names)
-    return step.mapaccum("rollout", n_steps, {"base": base, "never_inline": True,
-                                              "cache": {"adj1_rollout": adjoint}})
+    forward = step.mapaccum("rollout_forward", n_steps, {"base": base})
+    q0, U = ca.MX.sym(i0, n_state), ca.MX.sym(i1, n_force, n_steps)
+    return ca.Function("rollout", [q0, U], [forward(q0, U)], [i0, i1], [o0],
+                       {"never_inline": True, "cache": {"adj1_rollout": _adjoint_sweep(step, n_steps, base, names)}})

@@ -26,7 +26,7 @@ from ocp import _cache, codegen
 REPO = Path(__file__).resolve().parents[1]
 HAVE_CC = _cache.find_compiler()[0] is not None
 needs_cc = pytest.mark.skipif(not HAVE_CC, reason="no C compiler (cc, gcc, clang or $CC)")
-RTOL = 1e-12  # -O2 keeps the VM's operation order; observed differences are exactly zero
+RTOL = 1e-12  # the default flags keep the VM's operation order; observed differences are exactly zero
 
 
 @pytest.fixture(scope="module")
@@ -156,7 +156,7 @@ def test_unchanged_problem_never_recompiles(tmp_path, monkeypatch):
     assert again.compile_info.cache_hit and again.compile_info.time_compile == 0
     assert lib.stat().st_mtime_ns == stat.st_mtime_ns and lib.stat().st_ino == stat.st_ino
     assert again.compile() is again  # a compiled problem stays as it is
-    assert again.compile(flags="-O2").compile_info.cache_hit  # recompiled from its original: a hit
+    assert again.compile(flags=codegen.DEFAULT_FLAGS).compile_info.cache_hit  # recompiled from its original: a hit
     meta = json.loads(lib.with_suffix(".json").read_text())
     assert meta["key"] == first.compile_info.key and meta["library_sha256"] == _cache.sha256_file(lib)
 
