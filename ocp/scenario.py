@@ -22,10 +22,10 @@ Layout (every table but ``[model]`` and ``[[keyframes]]`` is optional)::
     [initial_state]                  # model-dependent generator, or explicit x and v
     spacing = 0.5
 
-    [controls]                       # C_n u: one force per particle per step
-    type = "per_particle"
+    [controls]                       # C_n u; "per_particle" (default), "spline",
+    type = "per_particle"            # "shared" or "subset" with their parameters
     lower = -20.0                    # optional bounds on u [N]
-    upper = 20.0
+    upper = 20.0                     # (and force_limit: F_max per particle [N])
 
     [[keyframes]]                    # one table per keyframe
     type = "center_of_mass"          # "state" | "center_of_mass" | "shape"
@@ -81,7 +81,16 @@ and/or ``v``: (n_selected, dim) or one (dim,) velocity [m/s].
 polygon of ``sides`` sides, default 32) [m]. In 3-D, ``plane`` =
 [origin, axis_1, axis_2] places the region (default the z = 0 plane).
 
-Every keyframe takes ``weight`` (w >= 0, default 1).
+Every keyframe takes ``weight`` (w >= 0, default 1); a shape keyframe also
+takes ``fill`` (see :class:`ocp.ShapeKeyframe`).
+
+Controls table
+--------------
+``type = "per_particle"`` (one force per particle per step), ``"spline"``
+(``n_knots``, ``degree``), ``"shared"`` (one force for all, optional
+``n_knots``, ``degree``) or ``"subset"`` (``particles`` selected as in a
+keyframe, optional ``n_knots``, ``degree``); see :mod:`ocp.controls`.
+``lower``, ``upper``: bounds on u [N]; ``force_limit``: F_max [N].
 """
 
 from __future__ import annotations
@@ -590,7 +599,8 @@ _KEYFRAME_KEYS = {
     "state": ["type", "step", "time", "weight", "particles", "x", "path", "offset", "center", "v"],
     "center_of_mass": ["type", "step", "time", "weight", "target", "velocity"],
     "shape": ["type", "step", "time", "weight", "particles", "polygon", "polygons", "rectangles",
-              "circle", "sides", "plane"],
+              "circle", "sides", "plane"]
+    + (["fill"] if "fill" in {f.name for f in dataclasses.fields(ShapeKeyframe)} else []),
 }
 
 
@@ -750,13 +760,64 @@ def _build_keyframe(table: _Table, model, x0, dt, n_steps, scale):
         plane = table.array("plane", None, ndim=2)
         if plane is not None and plane.shape != (3, 3):
             table.fail("plane", f"{table.what} plane must be [origin, axis_1, axis_2], each 3 numbers")
+        more = {"fill": float(table.get("fill", kind="real"))} if "fill" in table else {}
         kf = _call(table, None, ShapeKeyframe, step, polys, float(weight),
-                   None if plane is None else tuple(plane), sel)
+                   None if plane is None else tuple(plane), sel, **more)
     try:
         kf.validate(model, n_steps)
     except (TypeError, ValueError) as exc:
         table.fail(_named_key(table, str(exc)), f"{table.what}: {exc}")
     return kf
+
+
+# ---------------------------------------------------------------------------- controls
+def _control_types() -> dict:
+    """``[controls] type`` -> (ControlMap class, its option keys); only those this version has."""
+    from . import controls as cm
+
+    out = {"per_particle": (PerParticleForces, [])}
+    for name, cls_name in (("spline", "SplineForces"), ("shared", "SharedForce"), ("subset", "SubsetForces")):
+        cls = getattr(cm, cls_name, None)
+        if cls is not None and dataclasses.is_dataclass(cls):
+            out[name] = (cls, _init_params(cls))
+    return out
+
+
+def _build_controls(ctx: "_Context", data, model, x0):
+    """(control map, u_bounds or None, {"force_limit": F} or {}) from the ``[controls]`` table.
+
+    type = "per_particle" (default) | "spline" | "shared" | "subset", with that map's
+    parameters (n_knots, degree; subset: particles, selected like a keyframe's);
+    lower / upper: bounds on u [N]; force_limit: F_max on each particle's force [N].
+    """
+    types = _control_types()
+    kind = data.get("type", "per_particle") if isinstance(data, dict) else None
+    if isinstance(data, dict) and kind not in types:
+        ctx.fail(("controls", "type"), f"unknown controls type {kind!r}{_checks.suggest(str(kind), types)}")
+    cls, params = types.get(kind, types["per_particle"])
+    extra = ["force_limit"] if "force_limit" in inspect.signature(KeyframeProblem).parameters else []
+    table = _Table(ctx, data, ("controls",), ["type", "lower", "upper"] + extra + params)
+    kwargs = {}
+    for key in params:
+        if key not in table:
+            continue
+        if key == "particles":
+            sel = _selection(table, model, x0)
+            kwargs[key] = tuple(range(model.n_particles)) if sel is None else tuple(int(i) for i in sel)
+        else:
+            kwargs[key] = _plain(table.get(key))
+    controls = _call(table, None, cls, **kwargs)
+    bounds = None
+    if "lower" in table or "upper" in table:
+        lo = table.get("lower", -np.inf, "real")
+        hi = table.get("upper", np.inf, "real")
+        if lo > hi:
+            table.fail("lower", f"[controls] lower = {lo} exceeds upper = {hi}")
+        bounds = (float(lo), float(hi))
+    limit = {}
+    if "force_limit" in table:
+        limit["force_limit"] = float(table.get("force_limit", kind="real"))
+    return controls, bounds, limit
 
 
 # ---------------------------------------------------------------------------- the scenario
@@ -926,17 +987,7 @@ def scenario_from_text(text: str, *, source: str = "<scenario>", path: Path | No
     x0, v0 = mtype.initial_state(model, itable)
 
     # controls
-    ctable = _Table(ctx, top.get("controls", {}, "table"), ("controls",), ["type", "lower", "upper"])
-    ctype = ctable.get("type", "per_particle", "str")
-    if ctype != "per_particle":
-        ctable.fail("type", f"unknown controls type {ctype!r}{_checks.suggest(ctype, ['per_particle'])}")
-    bounds = None
-    if "lower" in ctable or "upper" in ctable:
-        lo = ctable.get("lower", -np.inf, "real")
-        hi = ctable.get("upper", np.inf, "real")
-        if lo > hi:
-            ctable.fail("lower", f"[controls] lower = {lo} exceeds upper = {hi}")
-        bounds = (float(lo), float(hi))
+    controls, bounds, force_limit = _build_controls(ctx, top.get("controls", {}, "table"), model, x0)
 
     # keyframes
     kdata = top.get("keyframes", kind="list")
@@ -958,7 +1009,7 @@ def scenario_from_text(text: str, *, source: str = "<scenario>", path: Path | No
     # problem
     try:
         problem = KeyframeProblem(model, x0, v0, n_steps, float(dt), keyframes, alpha=float(alpha),
-                                  u_bounds=bounds, controls=PerParticleForces())
+                                  u_bounds=bounds, controls=controls, **force_limit)
     except (TypeError, ValueError) as exc:
         ctx.fail((), f"the problem could not be built: {exc}")
 

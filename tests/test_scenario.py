@@ -385,3 +385,25 @@ def test_smoke_subtables_merge_and_their_errors_point_at_smoke():
     with pytest.raises(ValueError) as info:
         sc.scenario_from_text(bad, source="bad.toml", smoke=True)
     assert f"line {_line_of(bad, 'n_agents = 0')}:" in str(info.value)
+
+
+@pytest.mark.parametrize("table, cls, shape", [
+    ('type = "spline"\nn_knots = 4', "SplineForces", (4, 4, 2)),
+    ('type = "shared"', "SharedForce", (10, 2)),
+    ('type = "subset"\nparticles = [0, -1]\nn_knots = 3\ndegree = 1', "SubsetForces", (3, 2, 2)),
+    ('type = "per_particle"\nlower = -1.0\nupper = 2.0', "PerParticleForces", (10, 4, 2)),
+])
+def test_controls_table_builds_the_control_map(table, cls, shape):
+    if not hasattr(ocp.controls, cls):
+        pytest.skip(f"ocp.controls.{cls} is not in this version")
+    text = FLOCK.replace("[[keyframes]]", f"[controls]\n{table}\n\n[[keyframes]]", 1)
+    s = sc.scenario_from_text(text, smoke=False)
+    assert type(s.problem.controls).__name__ == cls
+    assert s.problem.u_shape == shape
+    if cls == "SubsetForces":
+        assert s.problem.controls.particles == (0, 3)
+    if "lower" in table:
+        lo, hi = s.problem.u_bounds
+        assert np.all(lo == -1.0) and np.all(hi == 2.0)
+    msg = _error(text.replace(table.splitlines()[0], 'type = "splne"'), r"did you mean 'spline'")
+    assert msg.startswith("bad.toml, line ")
