@@ -1,0 +1,490 @@
+"""Benchmarks of issue 4: rollout and adjoint gradient, CasADi VM vs generated C vs JAX.
+
+Usage::
+
+    python benchmarks/run.py [--scenario cloth-20|cloth-50|flock-100|all] [--repeats N]
+                             [--out benchmarks/results.md] [--lbfgs-iterations K]
+
+Scenarios
+---------
+cloth-20, cloth-50
+    ``models.Cloth.grid(n, n)`` with every default (the benchmark cloth: 1 m
+    sheet, 0.1 kg particles, k = 50 N/m and c = 0.5 N s/m on every stretch, shear
+    and bend spring, gravity, the two top corners pinned, symplectic Euler),
+    x0 = rest positions, v0 = 0, n_steps = 100, dt = 0.01 s, one StateKeyframe
+    at step 100 with x = rest positions + 0.1 m in every coordinate, weight 1,
+    α = 1e-6.
+flock-100
+    ``models.Flock(100, dim=2, seed=0)`` with its default forces (the values in
+    force are printed in the results file), x0, v0 = ``initial_state(velocity=(0.5, 0))``,
+    n_steps = 200, dt = 0.1 s, one StateKeyframe at step 200 with
+    x = x0 + (5 m, 0) (the whole flock moved 5 m along x), weight 1, α = 1e-3.
+
+Every timing evaluates at the same controls u (normal, σ = 0.01 N, seed 0).
+
+What is measured (per scenario)
+-------------------------------
+* forward simulation (all states q_0 … q_N) and φ + dφ/du, and their ratio, for
+  the generated C called zero-copy through ``Function.buffer`` (numpy arrays in
+  and out), for the same C called through the Python API
+  (``problem.objective_and_gradient``, which converts numpy ↔ casadi.DM), for
+  CasADi's virtual machine, and for JAX (``benchmarks/jax_models.py``: jit of
+  value_and_grad through lax.scan, float64, CPU). JAX's φ and dφ/du are
+  checked against CasADi's in the same process.
+* the finite-difference gradient: K forward-difference evaluations of φ (compiled)
+  on the full problem, extrapolated to all n_controls coordinates (+1 base
+  evaluation); its agreement with the adjoint on those K coordinates is printed.
+* compile time: generating the C source and running the compiler, in an empty
+  cache folder (so the compiler really runs).
+* peak memory: in a fresh subprocess per measurement, the peak RSS (VmHWM, reset
+  through /proc/self/clear_refs just before the call) minus the RSS before one
+  gradient evaluation, with the inputs and the output array already allocated;
+  compared with the bytes of the stored trajectory, (n_steps + 1)·n_state·8.
+* the optimiser's own share of an L-BFGS iteration: ``ocp.solve`` with
+  ``ocp.LBFGS(max_iter=K)`` on the compiled problem, share =
+  ``stats["time_optimizer"] / wall_time`` (time_optimizer is the wall time not
+  spent inside φ / dφ/du evaluations).
+
+Method: every function is called once to warm up, then the variants of one
+scenario are timed round-robin (so a load spike on this shared machine hits all
+of them alike) and the median wall time of ``--repeats`` rounds is reported.
+BLAS and XLA are pinned to one thread (see ``THREAD_ENV``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+THREAD_ENV = {
+    "OMP_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
+}
+for _k, _v in THREAD_ENV.items():
+    os.environ.setdefault(_k, _v)
+
+REPO = Path(__file__).resolve().parents[1]
+
+import casadi as ca  # noqa: E402
+import numpy as np  # noqa: E402
+
+import models  # noqa: E402
+import ocp  # noqa: E402
+from ocp import codegen  # noqa: E402
+
+SCENARIOS = ("cloth-20", "cloth-50", "flock-100")
+FD_COORDINATES = 8          # K: finite-difference coordinates actually evaluated
+FD_STEP = 1e-6              # forward-difference step [N]
+TARGETS = {"jax": 0.8, "ratio": 2.5, "compile": 10.0, "share": 0.10, "memory": 2.0}
+
+
+# ---------------------------------------------------------------------------- scenarios
+def build(name: str, problem: bool = True):
+    """(problem or None, jax_problem_factory, spec dict) of a scenario."""
+    import jax_models  # the sibling module (this script's folder is on sys.path)
+
+    if name.startswith("cloth-"):
+        n = int(name.split("-")[1])
+        model = models.Cloth.grid(n, n)
+        x0, v0 = model.initial_state()
+        n_steps, dt, alpha, target = 100, 0.01, 1e-6, x0 + 0.1
+        make_jax = jax_models.cloth_problem
+        spec = {"grid": f"{n}x{n}", "n_springs": int(model.n_springs)}
+    elif name == "flock-100":
+        model = models.Flock(100, dim=2, seed=0)
+        x0, v0 = model.initial_state(velocity=(0.5, 0.0))
+        n_steps, dt, alpha, target = 200, 0.1, 1e-3, x0 + np.array([5.0, 0.0])
+        make_jax = jax_models.flock_problem
+        spec = {"n_pairs": int(len(model.pairs))} | {
+            f: getattr(model, f) for f in ("separation_strength", "separation_radius", "separation_softening",
+                                           "alignment_strength", "alignment_radius", "cohesion_strength",
+                                           "cohesion_radius", "wander_strength", "wander_length",
+                                           "wander_modes", "drag")}
+    else:
+        raise ValueError(f"unknown scenario {name!r}; choose from {SCENARIOS}")
+    keyframe = ocp.StateKeyframe(step=n_steps, x=target, weight=1.0)
+    if problem:
+        problem = ocp.KeyframeProblem(model, x0, v0, n_steps, dt, [keyframe], alpha=alpha)
+    spec |= {"n_particles": model.n_particles, "dim": model.dim, "n_steps": n_steps, "dt": dt,
+             "alpha": alpha, "n_controls": n_steps * model.n_particles * model.dim, "n_state": model.n_state}
+
+    def jax_factory():
+        return make_jax(model, n_steps, dt, x0, v0, target, 1.0, alpha)
+
+    return problem, jax_factory, spec
+
+
+def controls(problem) -> np.ndarray:
+    return 0.01 * np.random.default_rng(0).normal(size=problem.n_controls)
+
+
+def trajectory_bytes(problem) -> int:
+    return (problem.n_steps + 1) * problem.model.n_state * 8
+
+
+# ---------------------------------------------------------------------------- calling
+class Buffered:
+    """Zero-copy calls of a casadi Function on numpy arrays (``Function.buffer``)."""
+
+    def __init__(self, f: ca.Function):
+        self.buf, self.trigger = f.buffer()
+        self.out = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+        for i, o in enumerate(self.out):
+            self.buf.set_res(i, memoryview(o))
+
+    def __call__(self, *args):
+        for i, a in enumerate(args):
+            self.buf.set_arg(i, memoryview(a))
+        self.trigger()
+        return self.out
+
+
+def round_robin(calls: dict, repeats: int) -> dict:
+    """Median CPU time [s] (and, as ``<name>_wall``, wall time) of each callable.
+
+    Timed in interleaved rounds after one warm-up call each. CPU time of the
+    process (``time.process_time``, all threads) is the primary figure: on this
+    shared 2-core machine the wall time of a single-threaded call is inflated by
+    whatever else runs, the CPU time much less.
+    """
+    for fn in calls.values():
+        fn()
+    cpu, wall = {k: [] for k in calls}, {k: [] for k in calls}
+    for _ in range(repeats):
+        for k, fn in calls.items():
+            t, c = time.perf_counter(), time.process_time()
+            fn()
+            cpu[k].append(time.process_time() - c)
+            wall[k].append(time.perf_counter() - t)
+    out = {k: float(np.median(v)) for k, v in cpu.items()}
+    out |= {f"{k}_wall": float(np.median(v)) for k, v in wall.items()}
+    return out
+
+
+# ---------------------------------------------------------------------------- measurements
+def measure_compile(problem) -> dict:
+    with tempfile.TemporaryDirectory(prefix="kf-bench-cache-") as folder:
+        t = time.perf_counter()
+        compiled = problem.compile(cache_dir=folder)
+        wall = time.perf_counter() - t
+        info = compiled.compile_info
+    return {"compile_wall": wall, "time_generate": info.time_generate, "time_compile": info.time_compile,
+            "source_bytes": info.source_bytes, "flags": " ".join(info.flags)}
+
+
+def measure_memory(name: str, kind: str, compiled=None, u=None) -> dict:
+    """Peak extra RSS [bytes] of one gradient evaluation, in a fresh subprocess.
+
+    "c": the compiled objective_gradient called zero-copy on numpy arrays (its
+    work vector is allocated inside the measured window); "c-api": the same
+    library called through the Python API (numpy → casadi.DM and back), as
+    ``problem.objective_and_gradient`` does; "jax": the jitted value_and_grad,
+    compiled and run once before the window. The child loads only what it needs
+    (the library from the cache, or the model for JAX) and fixes glibc's mmap
+    threshold, so memory freed earlier in the process cannot hide the peak.
+    """
+    with tempfile.TemporaryDirectory(prefix="kf-bench-mem-") as folder:
+        job = {"name": name, "kind": kind, "u": str(Path(folder) / "u.npy"), "p": str(Path(folder) / "p.npy")}
+        if kind in ("c", "c-api"):
+            job["library"] = str(compiled.compile_info.library)
+            np.save(job["p"], compiled.parameters)
+        np.save(job["u"], u)
+        env = os.environ | {"MALLOC_MMAP_THRESHOLD_": "65536", "MALLOC_TRIM_THRESHOLD_": "65536"}
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--_memory", json.dumps(job)]
+        run = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=1800)
+    if run.returncode != 0:
+        raise RuntimeError(f"memory subprocess failed:\n{run.stderr[-2000:]}")
+    return json.loads(run.stdout.strip().splitlines()[-1])
+
+
+def _status_kb(field: str) -> int:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(field + ":"):
+            return int(line.split()[1])
+    raise KeyError(field)
+
+
+def _memory_child(job: dict) -> None:
+    import gc
+    import resource
+
+    u = np.load(job["u"])
+    if job["kind"] in ("c", "c-api"):
+        fg = ca.external("objective_gradient", job["library"])
+        p = np.load(job["p"])
+        if job["kind"] == "c":
+            grad = np.zeros(u.size)
+            phi = np.zeros(1)
+
+            def evaluate():
+                buf, trigger = fg.buffer()               # allocates the work vector
+                for i, a in enumerate((u, p)):
+                    buf.set_arg(i, memoryview(a))
+                buf.set_res(0, memoryview(phi))
+                buf.set_res(1, memoryview(grad))
+                trigger()
+        else:
+            def evaluate():
+                f, g = fg(u, p)
+                return float(f), np.asarray(g).ravel()
+    else:
+        _, jax_factory, _ = build(job["name"], problem=False)
+        J = jax_factory()
+        import jax
+
+        shape = J.u_shape
+        uj = jax.numpy.asarray(u.reshape(shape))
+        jax.block_until_ready(J.value_and_grad(uj))   # jit-compiled and run once
+
+        def evaluate():
+            jax.block_until_ready(J.value_and_grad(uj))
+    gc.collect()
+    try:
+        Path("/proc/self/clear_refs").write_text("5")  # reset VmHWM to the current RSS (Linux >= 4.0)
+        reset = True
+    except OSError:
+        reset = False
+    before = _status_kb("VmRSS") if reset else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    evaluate()
+    peak = _status_kb("VmHWM") if reset else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    print(json.dumps({"peak_extra": max(peak - before, 0) * 1024, "method": "VmHWM" if reset else "ru_maxrss"}))
+
+
+def measure_fd(compiled, u, grad, t_objective: float) -> dict:
+    """Cost of a forward-difference gradient, from K evaluations, and its agreement."""
+    f = Buffered(compiled.functions["objective"])
+    p = compiled.parameters
+    f0 = float(f(u, p)[0][0])
+    rng = np.random.default_rng(1)
+    idx = rng.choice(u.size, FD_COORDINATES, replace=False)
+    up = u.copy()
+    t = time.perf_counter()
+    fd = []
+    for i in idx:
+        up[i] += FD_STEP
+        fd.append((float(f(up, p)[0][0]) - f0) / FD_STEP)
+        up[i] = u[i]
+    per_eval = (time.perf_counter() - t) / FD_COORDINATES
+    fd = np.array(fd)
+    scale = np.max(np.abs(grad))
+    return {"fd_per_eval": per_eval, "fd_total": per_eval * (u.size + 1), "fd_t_objective": t_objective,
+            "fd_max_error": float(np.max(np.abs(fd - grad[idx])) / scale)}
+
+
+def measure_lbfgs(compiled, iterations: int) -> dict:
+    sol = ocp.solve(compiled, ocp.LBFGS(max_iter=iterations, codegen=True))
+    stats = sol.stats
+    return {"lbfgs_iterations": sol.iterations, "lbfgs_evaluations": sol.n_evaluations,
+            "lbfgs_wall": sol.wall_time, "lbfgs_t_eval": stats["time_evaluation"],
+            "lbfgs_t_opt": stats["time_optimizer"], "lbfgs_share": stats["time_optimizer"] / sol.wall_time}
+
+
+def run_scenario(name: str, repeats: int, lbfgs_iterations: int, vm_repeats: int) -> dict:
+    print(f"[{name}] building", flush=True)
+    t = time.perf_counter()
+    problem, jax_factory, spec = build(name)
+    r = {"scenario": name, "spec": spec, "build": time.perf_counter() - t}
+    u, p = controls(problem), problem.parameters
+    print(f"[{name}] compiling", flush=True)
+    r |= measure_compile(problem)
+    compiled = problem.compile()                       # the cache entry just built by the default folder
+    c_sim, c_fg = Buffered(compiled.functions["simulate"]), Buffered(compiled.functions["objective_gradient"])
+    c_obj = Buffered(compiled.functions["objective"])
+    print(f"[{name}] JAX: jit", flush=True)
+    import jax
+
+    t = time.perf_counter()
+    J = jax_factory()
+    uj = jax.numpy.asarray(u.reshape(problem.u_shape))
+    fj, gj = J.value_and_grad(uj)
+    jax.block_until_ready(J.simulate(uj))
+    r["jax_jit"] = time.perf_counter() - t
+    f_c, g_c = (a.copy() for a in c_fg(u, p))
+    f_c = float(f_c[0])
+    g_j = np.asarray(gj).ravel()
+    r["jax_rel_f"] = abs(float(fj) - f_c) / abs(f_c)
+    r["jax_rel_g"] = float(np.max(np.abs(g_j - g_c)) / np.max(np.abs(g_c)))
+    f_vm, g_vm = problem.functions["objective_gradient"](u, p)
+    r["vm_rel_g"] = float(np.max(np.abs(np.asarray(g_vm).ravel() - g_c)) / np.max(np.abs(g_c)))
+    print(f"[{name}] timing ({repeats} rounds)", flush=True)
+    times = round_robin({
+        "c_sim": lambda: c_sim(u, p),
+        "c_grad": lambda: c_fg(u, p),
+        "c_obj": lambda: c_obj(u, p),
+        "api_sim": lambda: compiled.simulate(u),
+        "api_grad": lambda: compiled.objective_and_gradient(u),
+        "jax_sim": lambda: jax.block_until_ready(J.simulate(uj)),
+        "jax_grad": lambda: jax.block_until_ready(J.value_and_grad(uj)),
+    }, repeats)
+    r |= times
+    print(f"[{name}] virtual machine ({vm_repeats} rounds)", flush=True)
+    vm_sim, vm_fg = problem.functions["simulate"], problem.functions["objective_gradient"]
+    r |= {f"vm_{k}": v for k, v in round_robin({"sim": lambda: vm_sim(u, p), "grad": lambda: vm_fg(u, p)},
+                                               vm_repeats).items()}
+    print(f"[{name}] finite differences", flush=True)
+    r |= measure_fd(compiled, u, g_c, times["c_obj"])
+    print(f"[{name}] L-BFGS ({lbfgs_iterations} iterations)", flush=True)
+    r |= measure_lbfgs(compiled, lbfgs_iterations)
+    print(f"[{name}] peak memory (subprocesses)", flush=True)
+    r["trajectory_bytes"] = trajectory_bytes(problem)
+    for kind in ("c", "c-api", "jax"):
+        m = measure_memory(name, kind, compiled, u)
+        r[f"mem_{kind}"] = m["peak_extra"]
+        r["mem_method"] = m["method"]
+    return r
+
+
+# ---------------------------------------------------------------------------- report
+def machine() -> dict:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import jax
+    import jaxlib
+    import scipy
+
+    argv, _ = codegen._cache.find_compiler()
+    cc = subprocess.run([*argv, "--version"], capture_output=True, text=True).stdout.splitlines()[0] if argv else "none"
+    return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
+            "python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
+            "casadi": ca.__version__, "jax": jax.__version__, "jaxlib": jaxlib.__version__,
+            "cc": cc, "flags": " ".join(codegen.DEFAULT_FLAGS), "load": os.getloadavg()}
+
+
+def _ms(s):
+    return f"{s * 1e3:.1f} ms" if s < 10 else f"{s:.0f} s"
+
+
+def _s(s):
+    return f"{s:.2f} s"
+
+
+def _mb(b):
+    return f"{b / 2**20:.1f} MiB"
+
+
+def targets(results: list[dict]) -> list[tuple]:
+    rows = []
+    for r in results:
+        n = r["scenario"]
+        rows.append(("compiled gradient ≤ 0.8× JAX's", n, f"{r['c_grad'] / r['jax_grad']:.2f}×",
+                     f"{TARGETS['jax']}×", r["c_grad"] <= TARGETS["jax"] * r["jax_grad"]))
+        rows.append(("gradient ≤ 2.5× forward simulation", n, f"{r['c_grad'] / r['c_sim']:.2f}×",
+                     f"{TARGETS['ratio']}×", r["c_grad"] <= TARGETS["ratio"] * r["c_sim"]))
+        if n == "cloth-50":
+            t = r["time_generate"] + r["time_compile"]
+            rows.append(("compiling cloth-50 ≤ 10 s", n, f"{t:.1f} s", "10 s", t <= TARGETS["compile"]))
+        rows.append(("optimiser share ≤ 10 % of an L-BFGS iteration", n, f"{100 * r['lbfgs_share']:.1f} %",
+                     "10 %", r["lbfgs_share"] <= TARGETS["share"]))
+        rows.append(("peak memory ≤ 2× the stored trajectory", n,
+                     f"{r['mem_c'] / r['trajectory_bytes']:.2f}×", f"{TARGETS['memory']}×",
+                     r["mem_c"] <= TARGETS["memory"] * r["trajectory_bytes"]))
+    return rows
+
+
+def markdown(results: list[dict], info: dict, repeats: int) -> str:
+    names = [r["scenario"] for r in results]
+    head = "| | " + " | ".join(names) + " |\n|---|" + "---|" * len(names) + "\n"
+
+    def row(label, fmt):
+        return f"| {label} | " + " | ".join(fmt(r) for r in results) + " |\n"
+
+    t = "## Results\n\nTimes are median CPU times of one call (see Method below).\n\n" + head
+    t += row("particles / controls n_controls", lambda r: f"{r['spec']['n_particles']} / {r['spec']['n_controls']}")
+    t += row("steps N, dt", lambda r: f"{r['spec']['n_steps']}, {r['spec']['dt']} s")
+    t += row("**forward simulation, C** (q_0…q_N)", lambda r: _ms(r["c_sim"]))
+    t += row("**φ + ∇φ, C**", lambda r: _ms(r["c_grad"]))
+    t += row("**ratio ∇φ / simulation, C**", lambda r: f"{r['c_grad'] / r['c_sim']:.2f}")
+    t += row("φ alone, C", lambda r: _ms(r["c_obj"]))
+    t += row("forward simulation, JAX", lambda r: _ms(r["jax_sim"]))
+    t += row("**φ + ∇φ, JAX**", lambda r: _ms(r["jax_grad"]))
+    t += row("ratio ∇φ / simulation, JAX", lambda r: f"{r['jax_grad'] / r['jax_sim']:.2f}")
+    t += row("**C ∇φ / JAX ∇φ**", lambda r: f"{r['c_grad'] / r['jax_grad']:.2f}")
+    t += row("(wall clock: ∇φ C / JAX)", lambda r: f"{_ms(r['c_grad_wall'])} / {_ms(r['jax_grad_wall'])}")
+    t += row("JAX vs C: rel. error φ / ∇φ", lambda r: f"{r['jax_rel_f']:.0e} / {r['jax_rel_g']:.0e}")
+    t += row("forward simulation, CasADi VM", lambda r: _ms(r["vm_sim"]))
+    t += row("φ + ∇φ, CasADi VM", lambda r: _ms(r["vm_grad"]))
+    t += row("ratio ∇φ / simulation, VM", lambda r: f"{r['vm_grad'] / r['vm_sim']:.2f}")
+    t += row("VM / C (∇φ)", lambda r: f"{r['vm_grad'] / r['c_grad']:.1f}×")
+    t += row("C vs VM: rel. error ∇φ", lambda r: f"{r['vm_rel_g']:.0e}")
+    t += row("simulate via Python API, C", lambda r: _ms(r["api_sim"]))
+    t += row("φ + ∇φ via Python API, C", lambda r: _ms(r["api_grad"]))
+    t += row("finite-difference ∇φ, C (extrapolated)", lambda r: _s(r["fd_total"]))
+    t += row("FD / adjoint", lambda r: f"{r['fd_total'] / r['c_grad']:.0f}×")
+    t += row(f"FD vs adjoint on {FD_COORDINATES} coordinates (rel.)", lambda r: f"{r['fd_max_error']:.0e}")
+    t += row("compile: generate + cc", lambda r: f"{r['time_generate']:.1f} + {r['time_compile']:.1f} s")
+    t += row("generated source", lambda r: _mb(r["source_bytes"]))
+    t += row("JAX jit (first call)", lambda r: _s(r["jax_jit"]))
+    t += row("stored trajectory (N+1)·n_state·8", lambda r: _mb(r["trajectory_bytes"]))
+    t += row("peak memory of ∇φ, C (× trajectory)",
+             lambda r: f"{_mb(r['mem_c'])} ({r['mem_c'] / r['trajectory_bytes']:.2f}×)")
+    t += row("peak memory of ∇φ via Python API, C",
+             lambda r: f"{_mb(r['mem_c-api'])} ({r['mem_c-api'] / r['trajectory_bytes']:.2f}×)")
+    t += row("peak memory of ∇φ, JAX",
+             lambda r: f"{_mb(r['mem_jax'])} ({r['mem_jax'] / r['trajectory_bytes']:.2f}×)")
+    t += row("L-BFGS: iterations / evaluations", lambda r: f"{r['lbfgs_iterations']} / {r['lbfgs_evaluations']}")
+    t += row("L-BFGS: wall per iteration", lambda r: _ms(r["lbfgs_wall"] / max(r["lbfgs_iterations"], 1)))
+    t += row("**L-BFGS: optimiser share**", lambda r: f"{100 * r['lbfgs_share']:.1f} %")
+    t += "\n## Targets\n\n| target | scenario | measured | limit | |\n|---|---|---|---|---|\n"
+    for label, n, measured, limit, ok in targets(results):
+        t += f"| {label} | {n} | {measured} | {limit} | {'PASS' if ok else 'FAIL'} |\n"
+    load = ", ".join(f"{x:.1f}" for x in info["load"])
+    t += (f"\n## Machine\n\n{info['cpu']}, {info['cores']} cores (shared; load average at the end {load}); "
+          f"{info['platform']}; Python {info['python']}, numpy {info['numpy']}, scipy {info['scipy']}, "
+          f"CasADi {info['casadi']}, JAX {info['jax']} (jaxlib {info['jaxlib']}); {info['cc']}, "
+          f"flags `{info['flags']}`.\n\nThreads: "
+          + ", ".join(f"`{k}={os.environ[k]}`" for k in THREAD_ENV)
+          + f". Median CPU time (process_time) of {repeats} interleaved rounds after a warm-up; peak memory by "
+          f"{results[0].get('mem_method', 'VmHWM')} in a fresh subprocess per measurement.\n")
+    flock = [r for r in results if r["scenario"] == "flock-100"]
+    if flock:
+        spec = flock[0]["spec"]
+        t += "\nflock-100 forces: " + ", ".join(f"{k} = {v}" for k, v in spec.items()
+                                                if k not in ("n_particles", "dim", "n_steps", "dt", "alpha",
+                                                             "n_controls", "n_state")) + ".\n"
+    return t
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="all", choices=(*SCENARIOS, "all"))
+    ap.add_argument("--repeats", type=int, default=7, help="timed rounds per variant (default 7)")
+    ap.add_argument("--vm-repeats", type=int, default=3, help="timed rounds for the virtual machine (default 3)")
+    ap.add_argument("--lbfgs-iterations", type=int, default=25, help="L-BFGS iterations (default 25)")
+    ap.add_argument("--out", default=str(REPO / "benchmarks" / "results.md"))
+    ap.add_argument("--json", default=None, help="also write the raw numbers to this JSON file")
+    ap.add_argument("--_memory", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args._memory:
+        _memory_child(json.loads(args._memory))
+        return 0
+    if args.repeats < 1:
+        ap.error("--repeats must be >= 1")
+    names = SCENARIOS if args.scenario == "all" else (args.scenario,)
+    results = [run_scenario(n, args.repeats, args.lbfgs_iterations, args.vm_repeats) for n in names]
+    text = markdown(results, machine(), args.repeats)
+    print("\n" + text)
+    Path(args.out).write_text(f"# Benchmark results\n\nWritten by `python benchmarks/run.py "
+                              f"--scenario {args.scenario} --repeats {args.repeats}`.\n\n" + text)
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=1, default=str))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
