@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.util
+import warnings
 from pathlib import Path
 
 import casadi as ca
@@ -361,24 +362,43 @@ def test_momentum_is_conserved_without_external_force(integrator):
 def test_implicit_is_stable_where_symplectic_diverges():
     """k = 2e4 N/m on m = 0.1 kg at dt = 0.01 s: ω dt ≈ 30 ≫ 2, far past the explicit limit."""
     rng = np.random.default_rng(6)
-    out = {}
-    for integrator in ("symplectic_euler", "implicit_euler"):
-        cloth = models.Cloth.grid(5, 5, stretch_stiffness=2e4, shear_stiffness=2e4, bend_stiffness=2e4,
-                                  integrator=integrator)
-        x0, v0 = cloth.initial_state()
-        v0 = 0.1 * rng.normal(size=v0.shape)
-        v0[cloth.pinned] = 0
-        problem = ocp.KeyframeProblem(cloth, x0, v0, 100, 0.01, [ocp.StateKeyframe(step=100, x=x0)])
-        with np.errstate(all="ignore"):
-            traj = problem.simulate()
-        out[integrator] = (cloth, traj, x0)
-    _, traj, x0 = out["symplectic_euler"]
-    with np.errstate(all="ignore"):
-        assert not np.all(np.isfinite(traj.x)) or np.nanmax(np.abs(traj.x - x0)) > 1e3
-    cloth, traj, x0 = out["implicit_euler"]
+    stiff = dict(stretch_stiffness=2e4, shear_stiffness=2e4, bend_stiffness=2e4)
+    explicit = models.Cloth.grid(5, 5, **stiff)
+    implicit = dataclasses.replace(explicit, integrator="implicit_euler")
+    x0, v0 = explicit.initial_state()
+    v0 = 0.1 * rng.normal(size=v0.shape)
+    v0[explicit.pinned] = 0
+    keyframes = [ocp.StateKeyframe(step=100, x=x0)]
+    assert explicit.max_stable_dt() < 0.01 and implicit.max_stable_dt() == np.inf
+    with pytest.warns(ocp.StabilityWarning, match="max_stable_dt"):
+        problem = ocp.KeyframeProblem(explicit, x0, v0, 100, 0.01, keyframes)
+    with pytest.raises(ocp.DivergenceError):
+        problem.simulate()
+    traj = ocp.KeyframeProblem(implicit, x0, v0, 100, 0.01, keyframes).simulate()
     assert np.all(np.isfinite(traj.x)) and np.abs(traj.x - x0).max() < 0.05
-    E = np.array([cloth.energy(traj.x[n], traj.v[n]) for n in range(101)])
+    E = np.array([implicit.energy(traj.x[n], traj.v[n]) for n in range(101)])
     assert E[-1] < E[0] and np.all(np.diff(E) <= 1e-9 * abs(E[0]))  # implicit Euler only dissipates
+
+
+def test_max_stable_dt_brackets_the_explicit_limit():
+    """The estimate is conservative but close: stable at the estimate, diverging at 2× it."""
+    cloth = models.Cloth.grid(5, 5, stretch_stiffness=500.0, shear_stiffness=500.0, bend_stiffness=500.0)
+    dt_max = cloth.max_stable_dt()
+    assert 0.01 < models.Cloth.grid(50, 50).max_stable_dt()  # the benchmark cloth at dt = 0.01 is fine
+    x0, v0 = cloth.initial_state()
+    v0 = 0.1 * np.random.default_rng(10).normal(size=v0.shape)
+    v0[cloth.pinned] = 0
+    for factor, stable in ((1.0, True), (2.0, False)):
+        dt = factor * dt_max
+        n = int(np.ceil(3.0 / dt))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ocp.StabilityWarning)
+            problem = ocp.KeyframeProblem(cloth, x0, v0, n, dt, [ocp.StateKeyframe(step=n, x=x0)])
+        try:
+            displacement = np.abs(problem.simulate().x - x0).max()
+        except ocp.DivergenceError:
+            displacement = np.inf
+        assert (displacement < 1.0) if stable else (displacement > 5.0)
 
 
 @pytest.mark.parametrize("integrator", ["symplectic_euler", "implicit_euler"])
