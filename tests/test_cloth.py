@@ -91,6 +91,22 @@ def test_mesh_springs_on_a_triangulated_grid():
     assert mesh.faces.shape == grid.faces.shape and len(mesh.pinned) == 0
 
 
+def test_mesh_cloth_from_an_irregular_triangulation():
+    from scipy.spatial import Delaunay
+
+    P = np.random.default_rng(0).uniform(size=(40, 2))
+    triangles = Delaunay(P).simplices
+    cloth = models.Cloth.from_mesh(np.column_stack([P[:, 0], np.zeros(40), P[:, 1]]), triangles,
+                                   pinned=[int(np.argmax(P[:, 1]))])
+    edges = {tuple(sorted(e)) for t in triangles.tolist() for e in ((t[0], t[1]), (t[1], t[2]), (t[0], t[2]))}
+    assert spring_set(cloth.stretch_springs) == edges
+    interior = sum(1 for e in edges if sum(set(e) <= set(t) for t in triangles.tolist()) == 2)
+    assert len(cloth.shear_springs) <= interior and len(cloth.bend_springs) > 0
+    x0, v0 = cloth.initial_state()
+    traj = ocp.KeyframeProblem(cloth, x0, v0, 50, 0.005, [ocp.StateKeyframe(step=50, x=x0)]).simulate()
+    assert np.all(np.isfinite(traj.x)) and 0.05 < np.abs(traj.x - x0).max() < 1.0
+
+
 def test_mesh_density_lumps_triangle_area():
     V = np.array([[0, 0, 0], [2, 0, 0], [0, 1, 0], [2, 1, 0]], float)
     T = [[0, 1, 2], [1, 3, 2]]
