@@ -16,12 +16,19 @@ Force on agent a from agent b (agent b receives the opposite force):
 
 Per agent, with no partner:
 
-* **Wander**: a fixed random smooth force field per agent,
-  f_i(x) = A / √K · Σ_k a_ik sin(ω_ik · x + φ_ik), with K modes, random unit
-  directions a_ik, wave vectors ω_ik of length 2π/L and phases φ_ik, all drawn
-  once from ``seed``. It is held fixed during optimisation; the same seed gives
-  the same flock. As an agent moves the force it feels changes, which is what
-  makes the motion wander.
+* **Wander** (default ``wander="time"``): a random force per agent that varies
+  smoothly in time, f_i(t) = A / √K · Σ_k a_ik sin(ω_ik t + φ_ik), with K modes,
+  random unit directions a_ik, angular frequencies ω_ik = 2π/T · U(0.5, 1.5)
+  and phases φ_ik, all drawn once from ``seed`` and held fixed during
+  optimisation; the same seed gives the same flock. It does not depend on the
+  state, so it is an exogenous force: :meth:`exogenous_forces` returns it per
+  step and :class:`ocp.KeyframeProblem` adds it to the controls (the step
+  Function itself carries no wander). ``wander="space"`` instead uses a fixed
+  random field in space, f_i(x) = A / √K · Σ_k a_ik sin(ω_ik · x + φ_ik) with
+  |ω_ik| = 2π/L, inside the step; it was measured to make the keyframe problem
+  much harder for gradient methods (a 100-agent path problem stalled at errors
+  of ~1 m where the time wander converges in tens of iterations), because the
+  force an agent feels oscillates with where the controls send it.
 * **Drag**: −c v_i, which keeps speeds bounded.
 
 The pair kernel is one small SX Function lifted over the n(n−1)/2 pairs with
@@ -55,7 +62,9 @@ class Flock:
     separation_strength, separation_radius, separation_softening : k_sep, R_sep, ε.
     alignment_strength, alignment_radius : k_ali, R_ali.
     cohesion_strength, cohesion_radius : k_coh, R_coh.
-    wander_strength, wander_length, wander_modes : A, L, K of the wander field.
+    wander : "time" (default, exogenous, see above) or "space".
+    wander_strength, wander_period, wander_length, wander_modes : A, T [s],
+        L [m] (space mode only) and K of the wander force.
     drag : c, linear drag [kg/s].
 
     The defaults are chosen so that the flock is not chaotic over a few hundred
@@ -76,7 +85,9 @@ class Flock:
     alignment_radius: float = 2.0
     cohesion_strength: float = 0.5
     cohesion_radius: float = 6.0
+    wander: str = "time"
     wander_strength: float = 0.3
+    wander_period: float = 4.0
     wander_length: float = 2.0
     wander_modes: int = 3
     drag: float = 0.5
@@ -90,8 +101,10 @@ class Flock:
             raise ValueError(f"dim must be 2 or 3, got {self.dim!r}")
         _checks.positive_int("seed", self.seed, minimum=0)
         object.__setattr__(self, "masses", _checks.float_array("mass", self.mass, (n,), positive=True))
+        if self.wander not in ("time", "space"):
+            raise ValueError(f"wander must be 'time' or 'space', got {self.wander!r}")
         for name in ("separation_radius", "separation_softening", "alignment_radius",
-                     "cohesion_radius", "wander_length"):
+                     "cohesion_radius", "wander_length", "wander_period"):
             _checks.finite_float(name, getattr(self, name), positive=True)
         for name in ("separation_strength", "alignment_strength", "cohesion_strength",
                      "wander_strength", "drag"):
@@ -105,6 +118,8 @@ class Flock:
         a /= np.linalg.norm(a, axis=1, keepdims=True)
         w = rng.normal(size=(K, d, n))
         w *= (2 * np.pi / self.wander_length) / np.linalg.norm(w, axis=1, keepdims=True)
+        if self.wander == "time":  # angular frequencies per agent and mode, (K, 1, n)
+            w = (2 * np.pi / self.wander_period) * rng.uniform(0.5, 1.5, size=(K, 1, n))
         phi = rng.uniform(0, 2 * np.pi, size=(K, 1, n))
         object.__setattr__(self, "_wander", (a, w, phi))
 
@@ -129,8 +144,23 @@ class Flock:
              + self.cohesion_strength / n * smooth_bump(s, self.cohesion_radius) * dx)
         return ca.Function("flock_pair", [xa, xb, va, vb], [f], ["x_a", "x_b", "v_a", "v_b"], ["f_a"])
 
+    def exogenous_forces(self, n_steps: int, dt: float) -> np.ndarray:
+        """The time wander f_i(t_n) at t_n = n·dt, n = 0..n_steps−1: (n_steps, n_agents, dim) [N].
+
+        Zero for ``wander="space"`` (that wander lives inside the step).
+        """
+        a, w, phi = self._wander
+        out = np.zeros((n_steps, self.n_agents, self.dim))
+        if self.wander != "time" or self.wander_strength == 0:
+            return out
+        t = np.arange(n_steps)[:, None, None, None] * dt                 # (N, 1, 1, 1)
+        out = np.sum(a[None] * np.sin(w[None] * t + phi[None]), axis=1)  # (N, dim, n)
+        return self.wander_strength / np.sqrt(self.wander_modes) * out.transpose(0, 2, 1)
+
     def wander_force(self, x):
-        """Wander force on flat positions (n_agents*dim,) -> (n_agents*dim,) [N]."""
+        """Space wander on flat positions (n_agents*dim,) -> (n_agents*dim,) [N] (zero in time mode)."""
+        if self.wander != "space":
+            return ca.DM.zeros(self.n_agents * self.dim)
         a, w, phi = self._wander
         d, n = self.dim, self.n_agents
         X = ca.reshape(x, d, n)

@@ -29,6 +29,11 @@ A model is any object with
 :mod:`ocp` calls the step from MX, chains it with ``Function.mapaccum`` and
 differentiates it in reverse mode; it never looks inside.
 
+Optionally a model may define ``exogenous_forces(n_steps, dt) -> array``
+(n_steps, n_particles, dim) [N]: forces that depend on time only (such as a
+flock's wander), which :mod:`ocp` adds to the controls at every step, so that
+q_{n+1} = f(q_n, C_n u + e_n). They are fixed, not optimised, and carry no effort.
+
 Optionally a model may define ``max_stable_dt() -> float``, a cheap estimate of
 the largest step its integrator keeps stable (``inf`` if unconditionally
 stable); :class:`ocp.KeyframeProblem` warns before solving when dt exceeds it.

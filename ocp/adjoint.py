@@ -49,6 +49,8 @@ def adjoint_gradient(problem, u) -> tuple[np.ndarray, np.ndarray]:
     F = ca.Function("forces", [us], [forces])
     pull = ca.Function("pull", [us, lam_f], [ca.jtimes(forces, us, lam_f, True)])
     U = np.asarray(F(u))                                              # (n*d, N)
+    if problem.exogenous is not None:                                 # e_n, e.g. a flock's wander
+        U = U + problem.exogenous
     # ∂φ/∂q_n for every n, and ∂φ/∂u of the explicit effort term
     Qs = ca.MX.sym("Q", model.n_state, N + 1)
     ps = ca.MX.sym("p", p.size)

@@ -67,7 +67,7 @@ def transcribe(problem, u0: np.ndarray) -> Transcribed:
     Q = ca.MX.sym("Q", ns, N)
     p = ca.MX.sym("p", base.layout.size)
     q0 = p[base.layout.q0]
-    forces = base.controls.forces(u, N, n, d)                   # (n*d, N): column n is C_n u
+    forces = base.applied_forces(base.controls.forces(u, N, n, d))  # (n*d, N): column n is C_n u + e_n
     Q_all = ca.horzcat(q0, Q)                                   # (n_state, N+1)
     f_all = expanded_step(base.step).map(N)                     # q_{n+1} = f(q_n, C_n u), all n at once
     defects = Q - f_all(Q_all[:, :N], forces)

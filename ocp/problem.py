@@ -102,10 +102,27 @@ class KeyframeProblem:
         self.layout = Parameters(model.n_state, tuple(t.size for t in targets))
         self.parameters = self.layout.pack(_pack_state(self.x0, self.v0), self.alpha,
                                            [kf.weight for kf in keyframes], targets)
+        self.exogenous = self._exogenous()
         self._warn_if_unstable()
         self._build()
 
     # ------------------------------------------------------------------ construction
+    def _exogenous(self) -> np.ndarray | None:
+        """The model's time-only forces e_n as a (n_particles*dim, n_steps) array, or None."""
+        make = getattr(self.model, "exogenous_forces", None)
+        if not callable(make):
+            return None
+        n, d = self.model.n_particles, self.model.dim
+        e = np.asarray(make(self.n_steps, self.dt), dtype=float)
+        if e.shape != (self.n_steps, n, d) or not np.all(np.isfinite(e)):
+            raise ValueError(f"model.exogenous_forces(n_steps, dt) must return finite values of shape "
+                             f"{(self.n_steps, n, d)}, got {e.shape}")
+        return e.reshape(self.n_steps, n * d).T.copy() if np.any(e) else None
+
+    def applied_forces(self, forces):
+        """C_n u + e_n: the control forces (n_particles*dim, n_steps) plus the model's exogenous forces."""
+        return forces if self.exogenous is None else forces + ca.DM(self.exogenous)
+
     def _warn_if_unstable(self):
         estimate = getattr(self.model, "max_stable_dt", None)
         if not callable(estimate):
@@ -151,7 +168,7 @@ class KeyframeProblem:
         self.rollout = build_rollout(step, N, self.base)
         u = ca.MX.sym("u", self.n_controls)
         p = ca.MX.sym("p", self.layout.size)
-        forces = self.controls.forces(u, N, n, d)
+        forces = self.applied_forces(self.controls.forces(u, N, n, d))
         q0 = p[self.layout.q0]
         Q_all = ca.horzcat(q0, self.rollout(q0, forces))
         effort = self.controls.effort(u, N, n, d)

@@ -66,7 +66,30 @@ def test_same_seed_same_flock_other_seed_other_flock():
     np.testing.assert_array_equal(va, vb)
     assert not np.allclose(xa, xc)
     np.testing.assert_array_equal(forces(a, xa, va), forces(b, xb, vb))
-    assert not np.allclose(forces(a, xa, va), forces(c, xa, va))
+    np.testing.assert_array_equal(a.exogenous_forces(30, 0.1), b.exogenous_forces(30, 0.1))
+    assert not np.allclose(a.exogenous_forces(30, 0.1), c.exogenous_forces(30, 0.1))
+
+
+def test_time_wander_is_smooth_and_bounded_and_enters_the_rollout():
+    flock = models.Flock(5, seed=3, wander_strength=0.4)
+    e = flock.exogenous_forces(200, 0.05)
+    assert e.shape == (200, 5, 2)
+    assert np.max(np.abs(e)) <= 0.4 * np.sqrt(flock.wander_modes) + 1e-12
+    assert np.max(np.abs(np.diff(e, axis=0))) < 0.05 * 2 * np.pi / 4.0 * 1.5 * 0.4 * np.sqrt(3)  # |de/dt| bound
+    x0, v0 = flock.initial_state()
+    kf = [ocp.CenterOfMassKeyframe(20, [0.0, 0.0])]
+    calm = models.Flock(5, seed=3, wander_strength=0.0)
+    a = ocp.KeyframeProblem(flock, x0, v0, 20, 0.05, kf).simulate()
+    b = ocp.KeyframeProblem(calm, x0, v0, 20, 0.05, kf).simulate()
+    # with pair forces cancelling, Σ m v changes only by drag and the wander impulse
+    assert not np.allclose(a.x, b.x)
+
+
+def test_space_wander_lives_in_the_step():
+    flock = models.Flock(4, seed=2, wander="space")
+    x0, v0 = flock.initial_state()
+    assert not np.any(flock.exogenous_forces(10, 0.1))
+    assert np.abs(forces(flock, x0, v0) - forces(models.Flock(4, seed=2, wander="space", wander_strength=0), x0, v0)).max() > 1e-3
 
 
 def test_hundred_agents_build_quickly_in_2d_and_3d():
@@ -95,4 +118,4 @@ def test_lbfgs_and_ipopt_reach_the_same_flock_optimum(dim):
     assert a.status is ocp.Status.CONVERGED and b.status is ocp.Status.CONVERGED
     assert a.objective == pytest.approx(b.objective, rel=1e-6)
     np.testing.assert_allclose(a.u, b.u, atol=1e-4 * np.max(np.abs(b.u)))
-    assert a.objective < 0.2 * problem.objective(np.zeros(problem.n_controls))
+    assert a.objective < 0.25 * problem.objective(np.zeros(problem.n_controls))

@@ -138,8 +138,9 @@ def test_transcription_settings():
 
 
 def test_multiple_shooting_stops_at_the_iteration_limit_with_a_feasible_rollout():
-    problem = flock_problem()
-    sol = ocp.solve(problem, ocp.Ipopt(max_iter=2, codegen=False, transcription="multiple_shooting"))
+    # the space wander keeps this problem nonlinear enough not to converge in one Newton step
+    problem = flock_problem().replace(model=models.Flock(6, dim=2, seed=3, wander="space"))
+    sol = ocp.solve(problem, ocp.Ipopt(max_iter=1, codegen=False, transcription="multiple_shooting"))
     assert sol.status is ocp.Status.MAX_ITERATIONS
     # the returned controls are the best iterate by the rollout's φ, never worse than u = 0
     assert sol.objective <= problem.objective(np.zeros(problem.n_controls))
