@@ -45,8 +45,11 @@ class JaxProblem:
     u_shape: tuple
 
 
-def _problem(force: Callable, masses, pinned, dim, dt, n_steps, x0, v0, target, weight, alpha) -> JaxProblem:
+def _problem(force: Callable, masses, pinned, dim, dt, n_steps, x0, v0, target, weight, alpha,
+             exogenous=None) -> JaxProblem:
+    """``exogenous``: None or (n_steps, n, dim) time-only forces e_n added to u_n (no effort)."""
     n = masses.size
+    e = None if exogenous is None or not np.any(exogenous) else jnp.asarray(exogenous)
     minv = jnp.asarray(np.repeat(1.0 / masses, dim).reshape(n, dim))
     free = np.ones((n, dim))
     if len(pinned):
@@ -64,12 +67,15 @@ def _problem(force: Callable, masses, pinned, dim, dt, n_steps, x0, v0, target, 
         q, _ = step(q, u_n)
         return q, q
 
+    def applied(u):
+        return u if e is None else u + e
+
     def simulate(u):
-        _, states = jax.lax.scan(step_stored, (x0, v0), u)
+        _, states = jax.lax.scan(step_stored, (x0, v0), applied(u))
         return states
 
     def final_x(u):
-        (x, _), _ = jax.lax.scan(step, (x0, v0), u)
+        (x, _), _ = jax.lax.scan(step, (x0, v0), applied(u))
         return x
 
     def phi(u):
@@ -102,7 +108,12 @@ def cloth_problem(cloth, n_steps: int, dt: float, x0, v0, target, weight: float,
 
 
 def flock_problem(flock, n_steps: int, dt: float, x0, v0, target, weight: float, alpha: float) -> JaxProblem:
-    """The flock of :class:`models.Flock`: all pairs, wander field, drag."""
+    """The flock of :class:`models.Flock`: all pairs, drag, and its wander.
+
+    The wander is the model's: ``wander="time"`` adds ``flock.exogenous_forces``
+    to the controls at every step (as :class:`ocp.KeyframeProblem` does);
+    ``wander="space"`` evaluates the fixed spatial field inside the force.
+    """
     n, dim = flock.n_agents, flock.dim
     ia_np, ib_np = flock.pairs[:, 0], flock.pairs[:, 1]
     ia, ib = jnp.asarray(ia_np), jnp.asarray(ib_np)
@@ -119,8 +130,15 @@ def flock_problem(flock, n_steps: int, dt: float, x0, v0, target, weight: float,
              / (s + flock.separation_softening**2)
              + flock.alignment_strength / n * bump(s, flock.alignment_radius) * (v[ib] - v[ia])
              + flock.cohesion_strength / n * bump(s, flock.cohesion_radius) * d)
-        phase = jnp.sum(w * x.T[None], axis=1, keepdims=True) + ph              # (K, 1, n)
-        wander = amp * jnp.sum(a * jnp.sin(phase), axis=0).T                    # (n, dim)
-        return wander - flock.drag * v + jnp.zeros_like(x).at[ia].add(f).at[ib].add(-f)
+        pairs = jnp.zeros_like(x).at[ia].add(f).at[ib].add(-f)
+        if space:
+            phase = jnp.sum(w * x.T[None], axis=1, keepdims=True) + ph          # (K, 1, n)
+            wander = amp * jnp.sum(a * jnp.sin(phase), axis=0).T                # (n, dim)
+            return wander - flock.drag * v + pairs
+        return -flock.drag * v + pairs
 
-    return _problem(force, flock.masses, (), dim, dt, n_steps, x0, v0, target, weight, alpha)
+    space = getattr(flock, "wander", "space") == "space"
+    exogenous = None
+    if not space and hasattr(flock, "exogenous_forces"):
+        exogenous = flock.exogenous_forces(n_steps, dt)
+    return _problem(force, flock.masses, (), dim, dt, n_steps, x0, v0, target, weight, alpha, exogenous)

@@ -107,8 +107,8 @@ def build(name: str, problem: bool = True):
         spec = {"n_pairs": int(len(model.pairs))} | {
             f: getattr(model, f) for f in ("separation_strength", "separation_radius", "separation_softening",
                                            "alignment_strength", "alignment_radius", "cohesion_strength",
-                                           "cohesion_radius", "wander_strength", "wander_length",
-                                           "wander_modes", "drag")}
+                                           "cohesion_radius", "wander", "wander_strength", "wander_period",
+                                           "wander_length", "wander_modes", "drag") if hasattr(model, f)}
     else:
         raise ValueError(f"unknown scenario {name!r}; choose from {SCENARIOS}")
     keyframe = ocp.StateKeyframe(step=n_steps, x=target, weight=1.0)
