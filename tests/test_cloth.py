@@ -8,7 +8,6 @@ O(1e-16 φ / h), so about 1e-9 relative is observed; the tests allow 1e-6.
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import warnings
 from pathlib import Path
 
@@ -18,8 +17,8 @@ import pytest
 
 import models
 import ocp
+from conftest import load_example
 
-REPO = Path(__file__).resolve().parents[1]
 FD_STEP = 1e-5
 FD_RTOL = 1e-6
 
@@ -474,13 +473,6 @@ def test_keyframes_on_a_subset_velocity_and_centre_of_mass():
 
 
 # ---------------------------------------------------------------------- examples
-def load_example(name):
-    spec = importlib.util.spec_from_file_location(f"example_{name}", REPO / "examples" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 @pytest.mark.parametrize("name, factor", [("cloth_ring", 10.0), ("cloth_free_edge", 4.0)])
 def test_example_smoke_run_reduces_keyframe_error(name, factor, tmp_path):
     result = load_example(name).main(smoke=True, out=tmp_path)
