@@ -2,9 +2,11 @@
 # # A flock follows a curved path
 #
 # The seed's first flocking experiment: 100 agents under collision avoidance,
-# velocity matching, flock centering and wander follow a curve, set by
+# velocity matching, flock centering and wander follow an S-bend, set by
 # centre-of-mass keyframes ‖W_n (q^cm_n − q^cm*_n)‖² placed along it
 # (ocp.CenterOfMassKeyframe). Between keyframes the flock moves freely.
+#
+# The problem is defined once, in examples/scenarios/flock_path.toml.
 #
 # Run it: ``python examples/flock_path.py`` (``OCP_SMOKE=1`` for a small version).
 
@@ -16,31 +18,22 @@ from pathlib import Path
 
 import numpy as np
 
-import models
 import ocp
+
+SCENARIO = Path(__file__).parent / "scenarios" / "flock_path.toml"
 
 
 def path_point(s: float) -> np.ndarray:
-    """The curve, s ∈ [0, 1]: an S-bend 8 m long and ±2.5 m wide [m]."""
+    """The curve of the scenario's keyframes, s ∈ [0, 1]: 8 m long, ±2.5 m wide [m]."""
     return np.array([8.0 * s, 2.5 * np.sin(2 * np.pi * s)])
-
-
-def build(smoke: bool = False):
-    """(problem, flock): keyframes every n_steps/5 steps along the curve."""
-    n_agents, n_steps = (16, 40) if smoke else (100, 100)
-    flock = models.Flock(n_agents, dim=2, seed=1)
-    x0, v0 = flock.initial_state()
-    steps = np.linspace(0, n_steps, 6).astype(int)[1:]
-    keyframes = [ocp.CenterOfMassKeyframe(int(n), path_point(n / n_steps), weight=3.0) for n in steps]
-    problem = ocp.KeyframeProblem(flock, x0, v0, n_steps, 0.1, keyframes, alpha=1e-3)
-    return problem, flock
 
 
 def main(smoke: bool = False, out: str | Path = "out/flock_path", solver=None) -> dict:
     """Solve, print the figures, write a PNG; return them."""
     out = Path(out)
-    problem, flock = build(smoke)
-    solver = solver or ocp.LBFGS(max_iter=40 if smoke else 200, verbose=not smoke)
+    scenario = ocp.load_scenario(SCENARIO, smoke=smoke)
+    problem, flock = scenario.problem, scenario.model
+    solver = solver or scenario.solver(verbose=not smoke)
     before = problem.keyframe_errors()
     sol = ocp.solve(problem, solver)
     print(sol.summary())

@@ -599,8 +599,7 @@ _KEYFRAME_KEYS = {
     "state": ["type", "step", "time", "weight", "particles", "x", "path", "offset", "center", "v"],
     "center_of_mass": ["type", "step", "time", "weight", "target", "velocity"],
     "shape": ["type", "step", "time", "weight", "particles", "polygon", "polygons", "rectangles",
-              "circle", "sides", "plane"]
-    + (["fill"] if "fill" in {f.name for f in dataclasses.fields(ShapeKeyframe)} else []),
+              "circle", "sides", "plane", "fill"],
 }
 
 
