@@ -36,12 +36,46 @@ class StopSolve(Exception):
         self.status = status
 
 
+class BufferedCall:
+    """Call a CasADi Function (u, p) -> outputs through preallocated numpy buffers.
+
+    Passing numpy arrays to a Function converts every entry (measured ~100 ns per
+    double in and ~45 ns out, more than the compiled gradient of a 50×50 cloth);
+    ``Function.buffer`` reads and writes the arrays in place instead.
+    Returns the outputs as new arrays.
+    """
+
+    def __init__(self, fn, p):
+        self.fn = fn
+        self.u = np.zeros(fn.nnz_in(0))
+        self.p = np.array(p, dtype=float)
+        self.out = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        try:
+            self.buf, self.trigger = fn.buffer()
+            self.buf.set_arg(0, memoryview(self.u))
+            self.buf.set_arg(1, memoryview(self.p))
+            for i, o in enumerate(self.out):
+                self.buf.set_res(i, memoryview(o))
+        except (AttributeError, RuntimeError, NotImplementedError):
+            self.trigger = None
+
+    def __call__(self, u):
+        if self.trigger is None:
+            res = self.fn(u, self.p)
+            res = res if isinstance(res, (list, tuple)) else [res]
+            return [np.asarray(r, dtype=float).ravel() for r in res]
+        self.u[:] = u
+        self.trigger()
+        return [o.copy() for o in self.out]
+
+
 class Tracker:
     """Counts and times evaluations of φ and dφ/du and remembers the best finite iterate."""
 
     def __init__(self, problem, time_limit=None, callback=None, verbose=False, solver_name=""):
         self.problem = problem
         self.fg_fn = problem.functions["objective_gradient"]
+        self.fg_call = BufferedCall(self.fg_fn, problem.parameters)
         self.f_fn = problem.functions["objective"]
         self.p = problem.parameters
         self.time_limit = time_limit
@@ -64,9 +98,8 @@ class Tracker:
 
     def fg(self, u):
         t = time.perf_counter()
-        f, g = self.fg_fn(u, self.p)
-        f = float(f)
-        g = np.asarray(g, dtype=float).ravel()
+        f, g = self.fg_call(u)
+        f = float(f[0])
         self.t_eval += time.perf_counter() - t
         self.n_eval += 1
         finite = np.isfinite(f) and np.all(np.isfinite(g))
