@@ -25,6 +25,7 @@ The force limit ``problem.force_limit`` = F_max becomes one smooth constraint
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -219,6 +220,11 @@ class Ipopt:
         shooting builds its own NLP from the step Function and always runs in
         the VM; its compiled rollout is used only to report φ(u_k).
 
+    ``Solution.stats`` adds "transcription", "hessian", "n_variables",
+    "n_constraints", "constraint_violation" (max over g, if any), "time_setup"
+    (seconds to build the NLP and IPOPT, inside the wall time) and IPOPT's
+    per-function counts and times ("n_call_nlp_*", "t_wall_nlp_*").
+
     Constraints: box bounds ``problem.u_bounds`` become IPOPT's variable bounds;
     ``problem.force_limit`` F_max becomes ‖f‖² <= F_max² for every distinct
     force vector f (per particle and step).
@@ -294,6 +300,7 @@ class Ipopt:
 
     def run(self, problem, u0: np.ndarray) -> Solution:
         tracker = Tracker(problem, None, self.callback, self.verbose, self.name)
+        t_setup = time.perf_counter()
         tr = self.transcribe(problem, u0)
         progress = _Progress(tracker, tr, problem.layout.size,
                              rollout_objective=tr.name != "single_shooting",
@@ -306,6 +313,7 @@ class Ipopt:
             solver = ca.nlpsol(f"keyframe_ipopt_{tr.name}", "ipopt", tr.nlp, opts)
         except RuntimeError as exc:
             raise ValueError(f"IPOPT rejected its options: {exc}") from None
+        t_setup = time.perf_counter() - t_setup
         args = {"x0": tr.x0, "p": problem.parameters, "lbx": tr.lbx, "ubx": tr.ubx}
         if tr.n_g:
             args["lbg"], args["ubg"] = tr.lbg, tr.ubg
@@ -337,7 +345,8 @@ class Ipopt:
         keep = {"return_status": ret, "message": ret, "iter_count": stats.get("iter_count", 0),
                 "time_evaluation": t_eval, "n_evaluations": n_eval,
                 "t_wall_total": stats.get("t_wall_total"), "transcription": tr.name,
-                "hessian": self.hessian_approximation, "n_variables": tr.n_w, "n_constraints": tr.n_g}
+                "hessian": self.hessian_approximation, "n_variables": tr.n_w, "n_constraints": tr.n_g,
+                "time_setup": t_setup}
         if res is not None and tr.n_g:
             g = np.asarray(res["g"]).ravel()
             viol = np.maximum(np.maximum(tr.lbg - g, g - tr.ubg), 0.0)
