@@ -89,9 +89,12 @@ def test_iteration_limit_returns_the_best_iterate(solver):
 
 
 def slow_problem():
-    flock = models.Flock(30, seed=4)
+    """A problem that takes many seconds to converge (space wander makes it nonconvex)."""
+    flock = models.Flock(30, seed=4, wander="space")
     x0, v0 = flock.initial_state()
-    return ocp.KeyframeProblem(flock, x0, v0, 60, 0.1, [ocp.CenterOfMassKeyframe(60, [5.0, 5.0])])
+    square = np.array([[3.0, 3.0], [6.0, 3.0], [6.0, 6.0], [3.0, 6.0]])
+    return ocp.KeyframeProblem(flock, x0, v0, 80, 0.1, [ocp.CenterOfMassKeyframe(40, [2.0, 4.0]),
+                                                        ocp.ShapeKeyframe(80, square, fill=0.5)])
 
 
 @pytest.mark.parametrize("solver", [ocp.LBFGS(codegen=False, time_limit=1.0, max_iter=100000, gtol=0, ftol=0),
@@ -123,9 +126,12 @@ def test_same_problem_gives_bitwise_identical_controls_in_one_process():
 
 SCRIPT = textwrap.dedent("""
     import hashlib, models, ocp
-    flock = models.Flock(30, seed=4)
+    import numpy as np
+    flock = models.Flock(30, seed=4, wander="space")
     x0, v0 = flock.initial_state()
-    problem = ocp.KeyframeProblem(flock, x0, v0, 60, 0.1, [ocp.CenterOfMassKeyframe(60, [5.0, 5.0])])
+    square = np.array([[3.0, 3.0], [6.0, 3.0], [6.0, 6.0], [3.0, 6.0]])
+    problem = ocp.KeyframeProblem(flock, x0, v0, 80, 0.1, [ocp.CenterOfMassKeyframe(40, [2.0, 4.0]),
+                                                           ocp.ShapeKeyframe(80, square, fill=0.5)])
     sol = ocp.solve(problem, ocp.LBFGS(codegen={codegen}, max_iter=15))
     print(hashlib.sha256(sol.u.tobytes() + sol.x.tobytes()).hexdigest())
 """)
