@@ -122,7 +122,7 @@ def main(smoke: bool = False, out: str | Path = "out/coarse_to_fine", solver=Non
     "times" (dict of seconds), "table" (list of rows), "picture" (path)}.
     """
     out = Path(out)
-    (n_c, N_c), (n_f, N_f), iters = ((5, 100), (7, 100), 20) if smoke else ((7, 140), (13, 200), 300)
+    (n_c, N_c), (n_f, N_f), iters = ((5, 100), (7, 120), 20) if smoke else ((7, 140), (13, 200), 300)
     solver = solver or ocp.LBFGS(max_iter=iters)
     coarse, fine = build(n_c, N_c), build(n_f, N_f)
     t = time.perf_counter()

@@ -21,8 +21,8 @@ def cloth_problem(n, n_steps, controls=None, mass_total=0.09, **kw):
                               origin=(0.0, 0.3, 1.0), stretch_stiffness=5.0, shear_stiffness=5.0,
                               bend_stiffness=1.0, stretch_damping=0.005, shear_damping=0.005, bend_damping=0.001)
     x0, v0 = cloth.initial_state()
-    dt = 0.2 / n_steps
-    kf = ocp.CenterOfMassKeyframe(n_steps, target=(0.25, -0.15, 0.9))
+    dt = 0.1 / n_steps                                                 # a 0.1 s horizon
+    kf = ocp.CenterOfMassKeyframe(n_steps, target=(0.2, -0.1, 0.95))
     return ocp.KeyframeProblem(cloth, x0, v0, n_steps, dt, [kf], alpha=1e-4, controls=controls, **kw)
 
 
@@ -47,13 +47,13 @@ def test_time_weights():
 
 
 def test_grid_weights_reproduce_affine_fields():
-    coarse, fine = cloth_problem(3, 4), cloth_problem(7, 4)
+    coarse, fine = cloth_problem(3, 10), cloth_problem(7, 10)
     S = space_weights(coarse, fine)                                   # auto: two grids -> bilinear
     assert S.shape == (49, 9)
     np.testing.assert_allclose(S.sum(axis=1), 1.0)
     A, b = np.array([[1.0, 2.0, 0.0], [-0.5, 0.3, 0.0], [0.2, 0.1, 0.0]]), np.array([0.1, -0.2, 0.3])
     np.testing.assert_allclose(S @ (coarse.x0 @ A.T + b), fine.x0 @ A.T + b, atol=1e-13)
-    np.testing.assert_allclose(space_weights(coarse, cloth_problem(3, 9)), np.eye(9))   # same grid
+    np.testing.assert_allclose(space_weights(coarse, cloth_problem(3, 12)), np.eye(9))   # same grid
 
 
 def test_nearest_weights_put_coincident_particles_on_their_coarse_twin():
@@ -69,13 +69,13 @@ def test_nearest_weights_put_coincident_particles_on_their_coarse_twin():
 # ---------------------------------------------------------------------------- the transfer
 @pytest.mark.parametrize("per_mass", [True, False])
 def test_transfer_to_the_same_problem_is_the_identity(per_mass, rng):
-    problem = cloth_problem(4, 6)
+    problem = cloth_problem(4, 10)
     u = rng.normal(size=problem.u_shape)
     np.testing.assert_allclose(ocp.transfer_controls(problem, u, problem, per_mass=per_mass), u, atol=1e-13)
 
 
 def test_transfer_in_space_and_time_scales_with_mass_and_keeps_constant_fields(rng):
-    coarse, fine = cloth_problem(3, 5), cloth_problem(6, 15)
+    coarse, fine = cloth_problem(3, 10), cloth_problem(6, 30)
     a = np.array([0.2, -0.1, 0.5])                                     # one acceleration everywhere [m/s²]
     u_c = np.broadcast_to(coarse.model.masses[None, :, None] * a, coarse.u_shape)
     u_f = ocp.transfer_controls(coarse, u_c, fine)
@@ -88,33 +88,33 @@ def test_transfer_in_space_and_time_scales_with_mass_and_keeps_constant_fields(r
 
 
 def test_transfer_between_control_maps_and_into_bounds(rng):
-    coarse = cloth_problem(3, 6)
+    coarse = cloth_problem(3, 10)
     a = np.array([0.3, 0.0, -0.2])
     u_c = np.broadcast_to(coarse.model.masses[None, :, None] * a, coarse.u_shape)
-    spline = cloth_problem(5, 12, controls=ocp.SplineForces(4))
+    spline = cloth_problem(5, 20, controls=ocp.SplineForces(4))
     u_s = ocp.transfer_controls(coarse, u_c, spline)                  # a constant is in the spline space
     assert u_s.shape == (4, 25, 3)
     np.testing.assert_allclose(u_s, np.broadcast_to(spline.model.masses[None, :, None] * a, u_s.shape), rtol=1e-9)
-    shared = cloth_problem(5, 12, controls=ocp.SharedForce())          # least squares: the mean force
+    shared = cloth_problem(5, 20, controls=ocp.SharedForce())          # least squares: the mean force
     u_w = ocp.transfer_controls(coarse, u_c, shared)
-    np.testing.assert_allclose(u_w, np.broadcast_to(spline.model.masses.mean() * a, (12, 3)), rtol=1e-9)
-    bounded = cloth_problem(5, 12, u_bounds=(-1e-3, 1e-3))
+    np.testing.assert_allclose(u_w, np.broadcast_to(spline.model.masses.mean() * a, (20, 3)), rtol=1e-9)
+    bounded = cloth_problem(5, 20, u_bounds=(-1e-3, 1e-3))
     u_b = ocp.transfer_controls(coarse, 100 * rng.normal(size=coarse.u_shape), bounded)
     assert np.max(np.abs(u_b)) <= 1e-3
 
 
 def test_transfer_validation(rng):
-    cloth = cloth_problem(3, 4)
+    cloth = cloth_problem(3, 10)
     with pytest.raises(ValueError, match=r"3-D and the fine one 2-D"):
         ocp.transfer_controls(cloth, np.zeros(cloth.u_shape), flock_problem(4))
     with pytest.raises(ValueError, match=r"space='identity' needs the same particles"):
-        ocp.transfer_controls(cloth, np.zeros(cloth.u_shape), cloth_problem(4, 4), space="identity")
+        ocp.transfer_controls(cloth, np.zeros(cloth.u_shape), cloth_problem(4, 10), space="identity")
     with pytest.raises(ValueError, match=r"space='grid' needs two grid cloths"):
         space_weights(flock_problem(4), flock_problem(9), "grid")
     with pytest.raises(ValueError, match=r"space must be one of"):
         space_weights(cloth, cloth, "cubic")
     with pytest.raises(ValueError, match=r"expected \(n_fine, n_coarse\)"):
-        ocp.transfer_controls(cloth, np.zeros(cloth.u_shape), cloth_problem(4, 4), space=np.eye(3))
+        ocp.transfer_controls(cloth, np.zeros(cloth.u_shape), cloth_problem(4, 10), space=np.eye(3))
     with pytest.raises(ValueError, match=r"u has"):
         ocp.transfer_controls(cloth, np.zeros(5), cloth)
     with pytest.raises(TypeError, match=r"fine must be an ocp.KeyframeProblem"):

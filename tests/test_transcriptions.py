@@ -43,7 +43,7 @@ def cloth_problem(integrator="symplectic_euler", n=3, n_steps=15):
     cloth = models.Cloth.grid(n, n, integrator=integrator)
     x0, v0 = cloth.initial_state()
     target = x0 + [0.0, 0.2, 0.0]
-    return ocp.KeyframeProblem(cloth, x0, v0, n_steps, 0.02, [ocp.StateKeyframe(n_steps, x=target)], alpha=1e-4)
+    return ocp.KeyframeProblem(cloth, x0, v0, n_steps, 0.01, [ocp.StateKeyframe(n_steps, x=target)], alpha=1e-4)
 
 
 PROBLEMS = {"free": free_problem, "flock": flock_problem, "cloth": cloth_problem}
