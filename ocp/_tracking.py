@@ -15,7 +15,6 @@ class Iterate:
     """What a progress callback receives once per iteration.
 
     iteration : count so far.  objective : φ.  grad_norm : ‖dφ/du‖∞ (NaN if unknown).
-    keyframe_error : max RMS keyframe error (NaN if not computed).
     time : seconds since the solve started.  time_per_evaluation : mean seconds per evaluation.
     u : flat controls of this iterate (a copy).
     """

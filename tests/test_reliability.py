@@ -148,3 +148,17 @@ def test_same_problem_gives_bitwise_identical_results_across_processes(codegen, 
 
     if not codegen:
         assert digests == {hashlib.sha256(inproc.u.tobytes() + inproc.x.tobytes()).hexdigest()}
+
+
+def test_two_processes_solving_the_same_scenario_at_once_both_succeed(tmp_path):
+    # same scenario, same output folder, same (empty) codegen cache: atomic writes and
+    # atomic cache entries let both finish, and the result left behind is whole
+    scenario = str(__import__("pathlib").Path(__file__).parents[1] / "examples" / "scenarios" / "flock_path.toml")
+    env = dict(__import__("os").environ, OCP_SMOKE="1", OCP_CACHE_DIR=str(tmp_path / "cache"))
+    procs = [subprocess.Popen([sys.executable, "-m", "ocp", "run", scenario, "--quiet", "--no-pictures",
+                               "--out", str(tmp_path / "out")], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs
+    result = ocp.load_result(tmp_path / "out" / "result.npz")
+    assert np.all(np.isfinite(result.u)) and result.u.shape == (40, 16, 2)
