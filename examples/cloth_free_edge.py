@@ -11,6 +11,11 @@
 # The cloth uses the linearized implicit Euler step (Baraff & Witkin 1998) at
 # dt = 0.01 s; the gradient is the exact adjoint through the sparse solves.
 #
+# The problem is defined once, in examples/scenarios/cloth_free_edge.toml: the
+# sine wave is a ``wave`` target (the edge's rest positions shifted by
+# 0.15 sin(2π s) m along y), the V a ``path`` through (0, 0.15), (0.5, −0.15)
+# and (1, 0.15) m.
+#
 # Run it: ``python examples/cloth_free_edge.py`` (``OCP_SMOKE=1`` for a small version).
 # It writes PNG pictures and an animated GIF.
 
@@ -23,46 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-import models
 import ocp
 
-AMPLITUDE = 0.15  # [m], of both shapes
-
-
-def sine(s):
-    """Sine wave, one period across the edge; s in [0, 1] along the edge."""
-    return AMPLITUDE * np.sin(2 * np.pi * s)
-
-
-def vee(s):
-    """A V: the ends out at +A, the middle at −A."""
-    return AMPLITUDE * (4 * np.abs(s - 0.5) - 1)
-
-
-def build(smoke: bool = False):
-    """The problem and the cloth. Smoke: 6×6 cloth, 60 steps; full: 16×16, 120 steps."""
-    n, n_steps = (6, 60) if smoke else (16, 120)
-    cloth = models.Cloth.grid(
-        n, n,                                          # 1 m × 1 m in the xz-plane, hanging
-        pinned=list(range(n)),                         # the whole top row
-        mass=0.5 / n**2,                               # 0.5 kg in all [kg]
-        stretch_stiffness=50.0, shear_stiffness=20.0, bend_stiffness=1.0,  # [N/m]
-        stretch_damping=0.02, shear_damping=0.02, bend_damping=0.005,      # [N s/m]
-        drag=0.5 * 0.5 / n**2,                         # air drag 0.5 /s relative to the mass [kg/s]
-        integrator="implicit_euler")
-    x0, v0 = cloth.initial_state()
-    edge = cloth.index(n - 1, np.arange(n))            # the free bottom row
-    s = np.linspace(0.0, 1.0, n)
-
-    def target(shape):
-        x = x0[edge].copy()
-        x[:, 1] = shape(s)
-        return x
-
-    keyframes = [ocp.StateKeyframe(step=n_steps // 2, x=target(sine), particles=edge),
-                 ocp.StateKeyframe(step=n_steps, x=target(vee), particles=edge)]
-    problem = ocp.KeyframeProblem(cloth, x0, v0, n_steps, 0.01, keyframes, alpha=1e-5)
-    return problem, cloth
+SCENARIO = Path(__file__).parent / "scenarios" / "cloth_free_edge.toml"
 
 
 def pictures(problem, cloth, sol, out: Path) -> list[Path]:
@@ -70,7 +38,7 @@ def pictures(problem, cloth, sol, out: Path) -> list[Path]:
     from matplotlib.figure import Figure
 
     out.mkdir(parents=True, exist_ok=True)
-    edge = problem.keyframes[0].particles
+    edge = np.asarray(problem.keyframes[0].selection(cloth))  # the free bottom row
     fig = Figure(figsize=(12, 7.5))
     uncontrolled = problem.simulate()
     for col, (kf, name) in enumerate(zip(problem.keyframes, ("sine wave", "V"))):
@@ -113,8 +81,9 @@ def main(smoke: bool = False, out: str | Path = "out/cloth_free_edge", solver=No
     without and with control), "pictures" (paths)}.
     """
     out = Path(out)
-    problem, cloth = build(smoke)
-    solver = solver or ocp.LBFGS(max_iter=40 if smoke else 200, verbose=not smoke)
+    scenario = ocp.load_scenario(SCENARIO, smoke=smoke)
+    problem, cloth = scenario.problem, scenario.model
+    solver = solver or scenario.solver(verbose=not smoke)
     before = problem.keyframe_errors()
     t = time.perf_counter()
     sol = ocp.solve(problem, solver)

@@ -13,6 +13,9 @@
 # dt = 0.01 s, far beyond the explicit limit of its light particles; CasADi
 # differentiates through the sparse solve, so the gradient is the exact adjoint.
 #
+# The problem is defined once, in examples/scenarios/cloth_ring.toml: the
+# cloth, the ring and the ground with their contact friction, the keyframes.
+#
 # Run it: ``python examples/cloth_ring.py`` (``OCP_SMOKE=1`` for a small version).
 # It writes PNG pictures and an animated GIF (uncontrolled beside controlled).
 
@@ -28,44 +31,7 @@ import numpy as np
 import models
 import ocp
 
-RING_CENTER = np.array([0.0, 0.0, 0.5])  # [m]
-
-
-def build(smoke: bool = False):
-    """The problem, the cloth and its obstacles. Smoke: 10×10 cloth, 60 steps; full: 14×14, 100."""
-    n, n_steps = (10, 60) if smoke else (14, 100)
-    dt, above = 0.01, 25        # the first keyframe at t = 0.25 s, during the fall
-    width = 0.5                 # [m]
-    m = 0.3 / n**2              # particle mass [kg]: 0.3 kg in all
-    # contact: ω = √(k/m) = 173 /s, light normal damping, viscous friction (the cloth grips the ring)
-    contact = dict(stiffness=3e4 * m, smoothing=0.004, damping=20.0 * m)
-    ring = models.Torus(center=RING_CENTER, axis=(0, 0, 1), major_radius=0.16, minor_radius=0.05,
-                        friction=100.0 * m, **contact)
-    ground = models.Ground(height=0.0, friction=20.0 * m, **contact)
-    cloth = models.Cloth.grid(
-        n, n, spacing=width / (n - 1), plane="xy", pinned=(),
-        origin=(0.5 - width / 2, width / 2, 0.9),     # centre (0.5, 0, 0.9): beside the ring
-        mass=m,
-        stretch_stiffness=10.0, shear_stiffness=3.0, bend_stiffness=0.3,    # [N/m]
-        stretch_damping=0.02, shear_damping=0.02, bend_damping=0.005,       # [N s/m]
-        drag=0.5 * m,                                  # air drag [kg/s]: 0.5 /s relative to the mass
-        obstacles=(ring, ground), integrator="implicit_euler")
-    x0, v0 = cloth.initial_state()
-    t1 = above * dt
-    k = n // 2
-    middle = [cloth.index(i, j) for i in (k - 1, k) for j in (k - 1, k)]
-    keyframes = [
-        # still falling freely, but straight down above the ring
-        ocp.CenterOfMassKeyframe(step=above, target=(0.0, 0.0, 0.9 - 0.5 * 9.81 * t1**2),
-                                 velocity=(0.0, 0.0, -9.81 * t1)),
-        # in the ring at the end: the centre of mass on the ring ...
-        ocp.CenterOfMassKeyframe(step=n_steps, target=RING_CENTER - [0, 0, 0.03]),
-        # ... and the middle of the cloth hanging down through the hole
-        ocp.StateKeyframe(step=n_steps, x=x0[middle] - x0[middle].mean(axis=0) + RING_CENTER - [0, 0, 0.12],
-                          particles=middle),
-    ]
-    problem = ocp.KeyframeProblem(cloth, x0, v0, n_steps, dt, keyframes, alpha=1e-4)
-    return problem, cloth, (ring, ground)
+SCENARIO = Path(__file__).parent / "scenarios" / "cloth_ring.toml"
 
 
 def draw_cloth(ax, x, cloth, obstacles, title, limits):
@@ -128,21 +94,23 @@ def main(smoke: bool = False, out: str | Path = "out/cloth_ring", solver=None) -
     """Solve, print iterations / wall time / keyframe errors, write pictures; return the figures.
 
     Two stages: first only the keyframe during the fall (a nearly linear problem
-    that steers the cloth above the ring), then all keyframes, warm-started
-    from the first stage's forces.
+    that steers the cloth above the ring; 40 iterations, 20 in smoke runs), then
+    all keyframes with the scenario's solver settings, warm-started from the
+    first stage's forces.
 
     Returns {"solution", "problem", "uncontrolled" (Trajectory), "before", "after"
     (keyframe errors [m] without and with control), "pictures" (paths)}.
     """
     out = Path(out)
-    problem, cloth, obstacles = build(smoke)
-    iters = (20, 40) if smoke else (40, 200)
+    scenario = ocp.load_scenario(SCENARIO, smoke=smoke)
+    problem, cloth = scenario.problem, scenario.model
+    obstacles = tuple(cloth.obstacles)
     uncontrolled = problem.simulate()
     before = problem.keyframe_errors(trajectory=uncontrolled)
     t = time.perf_counter()
     fall = ocp.solve(problem.replace(keyframes=problem.keyframes[:1]),
-                     solver or ocp.LBFGS(max_iter=iters[0]))
-    sol = ocp.solve(problem, solver or ocp.LBFGS(max_iter=iters[1], verbose=not smoke), u0=fall.u)
+                     solver or scenario.solver(max_iter=20 if smoke else 40))
+    sol = ocp.solve(problem, solver or scenario.solver(verbose=not smoke), u0=fall.u)
     wall = time.perf_counter() - t
     print(sol.summary())
     print(f"cloth {cloth.grid_shape[0]}×{cloth.grid_shape[1]}, {problem.n_steps} implicit steps: "

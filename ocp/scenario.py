@@ -72,6 +72,10 @@ are nearest a point, ``{nearest = [x, y, z], count = 4}``) reach one of
   equal arc length, in order [m];
 * ``offset``: (dim,) shift of their initial positions [m];
 * ``center``: (dim,) their initial shape, moved rigidly so its centroid is there [m];
+* ``wave``: a table ``{amplitude = [ax, ay, az], periods = 1.0, phase = 0.0}``:
+  their initial positions shifted by sin(2π·periods·s + phase)·amplitude, where
+  s = i / (n_selected − 1) runs from 0 to 1 over the selected particles in order
+  (amplitude (dim,) [m], phase [rad]; a free cloth edge drawing a sine wave);
 
 and/or ``v``: (n_selected, dim) or one (dim,) velocity [m/s].
 
@@ -596,7 +600,7 @@ MODEL_TYPES: dict[str, _ModelType] = {t.name: t for t in (_FlockType(), _FreePar
 
 # ---------------------------------------------------------------------------- keyframes
 _KEYFRAME_KEYS = {
-    "state": ["type", "step", "time", "weight", "particles", "x", "path", "offset", "center", "v"],
+    "state": ["type", "step", "time", "weight", "particles", "x", "path", "offset", "center", "wave", "v"],
     "center_of_mass": ["type", "step", "time", "weight", "target", "velocity"],
     "shape": ["type", "step", "time", "weight", "particles", "polygon", "polygons", "rectangles",
               "circle", "sides", "plane", "fill"],
@@ -676,6 +680,23 @@ def _keyframe_step(table: _Table, dt: float, n_steps: int, scale: float) -> int:
     return step
 
 
+def _wave(table: _Table, n_sel: int, d: int) -> np.ndarray:
+    """(n_sel, d) shifts sin(2π·periods·s + phase)·amplitude of a ``wave`` target, s = 0..1 in order."""
+    sub = _Table(table.ctx, table.get("wave", kind="table"), table.path + ("wave",),
+                 ["amplitude", "periods", "phase"], f"{table.what} wave")
+    amplitude = sub.array("amplitude", ndim=1)
+    if amplitude.shape != (d,):
+        sub.fail("amplitude", f"{sub.what} amplitude must have {d} entries (a displacement [m]), "
+                              f"got {amplitude.size}")
+    periods = sub.get("periods", 1.0, "real")
+    phase = sub.get("phase", 0.0, "real")
+    for key, value in (("periods", periods), ("phase", phase)):
+        if not np.isfinite(value):
+            sub.fail(key, f"{sub.what} {key} must be finite, got {value}")
+    s = np.linspace(0.0, 1.0, n_sel) if n_sel > 1 else np.zeros(1)
+    return np.sin(2 * np.pi * float(periods) * s + float(phase))[:, None] * amplitude
+
+
 def _build_keyframe(table: _Table, model, x0, dt, n_steps, scale):
     kind = table.data["type"]
     step = _keyframe_step(table, dt, n_steps, scale)
@@ -689,9 +710,9 @@ def _build_keyframe(table: _Table, model, x0, dt, n_steps, scale):
         sel = _selection(table, model, x0)
         n_sel = model.n_particles if sel is None else len(sel)
         base = x0 if sel is None else x0[sel]
-        given = [k for k in ("x", "path", "offset", "center") if k in table]
+        given = [k for k in ("x", "path", "offset", "center", "wave") if k in table]
         if len(given) > 1:
-            table.fail(given[1], f"{table.what} give only one of x, path, offset and center")
+            table.fail(given[1], f"{table.what} give only one of x, path, offset, center and wave")
         x = None
         if "x" in table:
             x = table.array("x", ndim=(1, 2))
@@ -712,11 +733,14 @@ def _build_keyframe(table: _Table, model, x0, dt, n_steps, scale):
             if c.shape != (d,):
                 table.fail("center", f"{table.what} center must have {d} entries, got {c.size}")
             x = base - base.mean(axis=0) + c
+        elif "wave" in table:
+            x = base + _wave(table, n_sel, d)
         v = table.array("v", None, ndim=(1, 2))
         if v is not None and v.ndim == 1:
             v = np.broadcast_to(v, (n_sel, v.size)).copy()
         if x is None and v is None:
-            table.fail(None, f"{table.what} needs a target: x, path, offset or center (positions) and/or v")
+            table.fail(None, f"{table.what} needs a target: x, path, offset, center or wave (positions) "
+                             "and/or v")
         for key, arr in (("x", x), ("v", v)):
             if arr is not None and arr.shape != (n_sel, d):
                 table.fail(key if key in table else "path",

@@ -147,6 +147,19 @@ def test_cloth_free_edge_selects_the_bottom_row():
     assert s.faces is not None and s.faces.shape[1] == 3
 
 
+@pytest.mark.parametrize("smoke", [True, False])
+def test_cloth_free_edge_draws_a_sine_wave_then_a_v(smoke):
+    s = ocp.load_scenario(_shipped("cloth_free_edge"), smoke=smoke)
+    x0, (sine, vee) = s.problem.x0, s.problem.keyframes
+    assert 0 < sine.step < vee.step == s.problem.n_steps
+    edge = sine.selection(s.model)
+    u = np.linspace(0.0, 1.0, len(edge))  # 0..1 along the edge
+    for kf, y in ((sine, 0.15 * np.sin(2 * np.pi * u)), (vee, 0.15 * (4 * np.abs(u - 0.5) - 1))):
+        want = x0[edge].copy()
+        want[:, 1] = y
+        np.testing.assert_allclose(kf.x, want, atol=1e-12)
+
+
 def test_cloth_ring_builds_obstacles_and_smoke_overrides():
     full = ocp.load_scenario(_shipped("cloth_ring"), smoke=False)
     s = ocp.load_scenario(_shipped("cloth_ring"), smoke=True)
@@ -407,3 +420,46 @@ def test_controls_table_builds_the_control_map(table, cls, shape):
         assert np.all(lo == -1.0) and np.all(hi == 2.0)
     msg = _error(text.replace(table.splitlines()[0], 'type = "splne"'), r"did you mean 'spline'")
     assert msg.startswith("bad.toml, line ")
+
+
+WAVE = """n_steps = 4
+dt = 0.1
+[model]
+type = "free_particles"
+n_particles = 5
+[initial_state]
+x = [[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0], [4.0, 1.0]]
+[[keyframes]]
+type = "state"
+step = 4
+particles = [0, 1, 2, 3]
+wave = { amplitude = [0.0, 0.5], periods = 0.5, phase = 0.25 }
+"""
+
+
+def test_wave_target_shifts_the_selection_along_a_sine():
+    s = sc.scenario_from_text(WAVE, smoke=False)
+    kf = s.problem.keyframes[0]
+    phase = 2 * np.pi * 0.5 * np.array([0, 1, 2, 3]) / 3 + 0.25
+    np.testing.assert_allclose(kf.x[:, 0], [0.0, 1.0, 2.0, 3.0])
+    np.testing.assert_allclose(kf.x[:, 1], 0.5 * np.sin(phase))
+    assert kf.selection(s.model) == [0, 1, 2, 3]
+    default = sc.scenario_from_text(WAVE.replace(", periods = 0.5, phase = 0.25", ""), smoke=False)
+    np.testing.assert_allclose(default.problem.keyframes[0].x[:, 1],  # one period from phase 0
+                               0.5 * np.sin(2 * np.pi * np.array([0, 1, 2, 3]) / 3), atol=1e-15)
+
+
+@pytest.mark.parametrize("old, new, match", [
+    ("periods = 0.5", "period = 0.5",
+     r"unknown key 'period' in \[\[keyframes\]\] #1 wave.*did you mean 'periods'"),
+    ("amplitude = [0.0, 0.5]", "amplitude = [0.0, 0.5, 1.0]", r"amplitude must have 2 entries"),
+    ("phase = 0.25", "phase = inf", r"phase must be finite"),
+    ("periods = 0.5", 'periods = "half"', r"periods must be a number"),
+    ("particles = [0, 1, 2, 3]", "particles = [0, 1, 2, 3]\noffset = [1.0, 0.0]",
+     r"give only one of x, path, offset, center and wave"),
+])
+def test_wave_target_errors_are_located(old, new, match):
+    text = WAVE.replace(old, new, 1)
+    assert text != WAVE
+    msg = _error(text, match)
+    assert msg.startswith(f"bad.toml, line {_line_of(text, 'wave =')}: "), msg  # every mistake: that line
