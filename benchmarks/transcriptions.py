@@ -3,7 +3,7 @@
 Run: ``python benchmarks/transcriptions.py`` (``--quick`` for the small problems only).
 
 Each problem is solved from u = 0 by the three methods at their default
-tolerances (L-BFGS-B gtol 1e-9, IPOPT tol 1e-8), with the problem compiled
+tolerances (L-BFGS gtol 1e-9, IPOPT tol 1e-8), with the problem compiled
 once beforehand (single shooting then evaluates compiled C; multiple shooting
 builds its own NLP and runs in CasADi's virtual machine). The table gives
 iterations, evaluations, wall time (for IPOPT including the NLP set-up, in
@@ -60,7 +60,7 @@ def problems(quick: bool):
 
 
 METHODS = {
-    "L-BFGS-B, single shooting": ocp.LBFGS(),
+    "L-BFGS, single shooting": ocp.LBFGS(),
     "IPOPT, single shooting": ocp.Ipopt(),
     "IPOPT, multiple shooting": ocp.Ipopt(transcription="multiple_shooting"),
 }
