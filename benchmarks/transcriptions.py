@@ -1,4 +1,4 @@
-"""Which method wins where: L-BFGS-B and IPOPT on single shooting, IPOPT on multiple shooting.
+"""Which method wins where: L-BFGS and IPOPT on single shooting, IPOPT on multiple shooting.
 
 Run: ``python benchmarks/transcriptions.py`` (``--quick`` for the small problems only).
 
