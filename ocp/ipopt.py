@@ -25,6 +25,8 @@ The force limit ``problem.force_limit`` = F_max becomes one smooth constraint
 
 from __future__ import annotations
 
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -190,7 +192,7 @@ class _Progress(ca.Callback):
         except KeyboardInterrupt:
             self.stop = Status.INTERRUPTED
             return [1]
-        return [0]
+        return [1] if self.stop is not None else [0]
 
 
 # ---------------------------------------------------------------------------- the solver
@@ -282,6 +284,9 @@ class Ipopt:
             # final point back so that u_bounds hold exactly, as with L-BFGS-B
             "ipopt.honor_original_bounds": "yes",
             "print_time": False,
+            # NaN trial points are handled by IPOPT's line search and reported in the
+            # status; CasADi's per-evaluation warning would flood the terminal
+            "show_eval_warnings": False,
         }
         if self.time_limit is not None:
             opts["ipopt.max_wall_time"] = float(self.time_limit)
@@ -318,6 +323,13 @@ class Ipopt:
         if tr.n_g:
             args["lbg"], args["ubg"] = tr.lbg, tr.ubg
         res = None
+        # CasADi swallows a KeyboardInterrupt raised inside IPOPT's evaluations, so
+        # Ctrl-C only sets a flag here and the iteration callback asks IPOPT to stop.
+        previous = None
+        if threading.current_thread() is threading.main_thread():
+            def on_sigint(signum, frame):
+                progress.stop = Status.INTERRUPTED
+            previous = signal.signal(signal.SIGINT, on_sigint)
         with threadpool_limits(limits=self.blas_threads):
             try:
                 res = solver(**args)
@@ -329,6 +341,9 @@ class Ipopt:
                 progress.stop = progress.stop or Status.FAILED
                 u_final = None
                 tracker.stats_message = str(exc)
+            finally:
+                if previous is not None:
+                    signal.signal(signal.SIGINT, previous)
         stats = solver.stats()
         ret = stats.get("return_status", "")
         status = progress.stop or _STATUS.get(ret, Status.CONVERGED if stats.get("success") else Status.FAILED)

@@ -162,3 +162,22 @@ def test_two_processes_solving_the_same_scenario_at_once_both_succeed(tmp_path):
     assert [p.returncode for p in procs] == [0, 0], outs
     result = ocp.load_result(tmp_path / "out" / "result.npz")
     assert np.all(np.isfinite(result.u)) and result.u.shape == (40, 16, 2)
+
+
+@pytest.mark.parametrize("solver", [ocp.LBFGS(codegen=False, max_iter=100000, gtol=0, ftol=0),
+                                    ocp.Ipopt(codegen=False, max_iter=100000, tol=1e-30)],
+                         ids=["lbfgs", "ipopt"])
+def test_ctrl_c_returns_the_best_iterate_with_status_interrupted(solver):
+    import os
+    import signal
+    import threading
+
+    problem = slow_problem()
+    timer = threading.Timer(1.5, lambda: os.kill(os.getpid(), signal.SIGINT))
+    timer.start()
+    try:
+        sol = ocp.solve(problem, solver)
+    finally:
+        timer.cancel()
+    assert sol.status is ocp.Status.INTERRUPTED
+    assert np.all(np.isfinite(sol.u)) and sol.objective < 0.5 * problem.objective(None)
