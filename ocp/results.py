@@ -79,7 +79,8 @@ class Result:
 
     Attributes
     ----------
-    u : controls, ``problem.u_shape`` ((n_steps, n_particles, dim)) [N].
+    u : controls shaped ``problem.u_shape`` ((n_steps, n_particles, dim) [N] for per-particle
+        forces; the control map decides, e.g. (n_knots, n_particles, dim) for splines).
     x, v : (n_steps+1, n_particles, dim) positions [m] and velocities [m/s] under u.
     dt : step size [s].
     objective : φ(u).
