@@ -51,6 +51,10 @@ _STATUS = {
     "Maximum_CpuTime_Exceeded": Status.TIME_LIMIT,
     "User_Requested_Stop": Status.INTERRUPTED,
     "Invalid_Number_Detected": Status.NONFINITE,
+    "Restoration_Failed": Status.FAILED,
+    "Error_In_Step_Computation": Status.FAILED,
+    "Infeasible_Problem_Detected": Status.FAILED,
+    "Search_Direction_Becomes_Too_Small": Status.LINE_SEARCH_FAILED,
 }
 
 

@@ -181,3 +181,16 @@ def test_ctrl_c_returns_the_best_iterate_with_status_interrupted(solver):
         timer.cancel()
     assert sol.status is ocp.Status.INTERRUPTED
     assert np.all(np.isfinite(sol.u)) and sol.objective < 0.5 * problem.objective(None)
+
+
+def test_ipopt_restoration_failure_keeps_the_warm_start():
+    # forcing IPOPT into its restoration phase with no iterations allowed there makes
+    # the restoration fail at once; the solution holds the best point seen, the warm start
+    problem = log_spring_problem(target=-0.5)
+    u0 = np.full(problem.n_controls, 0.3)
+    sol = ocp.solve(problem, ocp.Ipopt(codegen=False, transcription="multiple_shooting",
+                                       options={"start_with_resto": "yes", "max_resto_iter": 0}), u0=u0)
+    assert sol.status is ocp.Status.FAILED
+    assert sol.stats["return_status"] in ("Error_In_Step_Computation", "Restoration_Failed")
+    assert sol.objective <= problem.objective(u0)
+    assert np.all(np.isfinite(sol.u))
