@@ -41,9 +41,12 @@ What is measured (per scenario)
   gradient evaluation, with the inputs and the output array already allocated;
   compared with the bytes of the stored trajectory, (n_steps + 1)·n_state·8.
 * the optimiser's own share of an L-BFGS iteration: ``ocp.solve`` with
-  ``ocp.LBFGS(max_iter=K)`` on the compiled problem, share =
+  ``ocp.LBFGS(max_iter=K)`` on the compiled problem (the default method, "auto",
+  which is the two-loop path on these unbounded problems), and the same with
+  ``method="scipy"`` (L-BFGS-B) for comparison; share =
   ``stats["time_optimizer"] / wall_time`` (time_optimizer is the wall time not
-  spent inside φ / dφ/du evaluations).
+  spent inside φ / dφ/du evaluations). ``benchmarks/lbfgs_share.py`` measures
+  only this, in repeated alternating rounds.
 
 Method: every function is called once to warm up, then the variants of one
 scenario are timed round-robin (so a load spike on this shared machine hits all
@@ -281,11 +284,17 @@ def measure_fd(compiled, u, grad, t_objective: float) -> dict:
 
 
 def measure_lbfgs(compiled, iterations: int) -> dict:
-    sol = ocp.solve(compiled, ocp.LBFGS(max_iter=iterations, codegen=True))
-    stats = sol.stats
-    return {"lbfgs_iterations": sol.iterations, "lbfgs_evaluations": sol.n_evaluations,
-            "lbfgs_wall": sol.wall_time, "lbfgs_t_eval": stats["time_evaluation"],
-            "lbfgs_t_opt": stats["time_optimizer"], "lbfgs_share": stats["time_optimizer"] / sol.wall_time}
+    """The default ``ocp.LBFGS`` (method "auto": the two-loop path on these unbounded problems)
+    as ``lbfgs_*`` and scipy's L-BFGS-B (method "scipy") as ``lbfgs_scipy_*``, alternately."""
+    out = {}
+    for prefix, method in (("lbfgs", "auto"), ("lbfgs_scipy", "scipy")):
+        sol = ocp.solve(compiled, ocp.LBFGS(max_iter=iterations, codegen=True, method=method))
+        stats = sol.stats
+        out |= {f"{prefix}_method": stats["method"], f"{prefix}_iterations": sol.iterations,
+                f"{prefix}_evaluations": sol.n_evaluations, f"{prefix}_wall": sol.wall_time,
+                f"{prefix}_t_eval": stats["time_evaluation"], f"{prefix}_t_opt": stats["time_optimizer"],
+                f"{prefix}_share": stats["time_optimizer"] / sol.wall_time}
+    return out
 
 
 def run_scenario(name: str, repeats: int, lbfgs_iterations: int, vm_repeats: int) -> dict:
@@ -388,8 +397,8 @@ def targets(results: list[dict]) -> list[tuple]:
         if n == "cloth-50":
             t = r["time_generate"] + r["time_compile"]
             rows.append(("compiling cloth-50 ≤ 10 s", n, f"{t:.1f} s", "10 s", t <= TARGETS["compile"]))
-        rows.append(("optimiser share ≤ 10 % of an L-BFGS iteration", n, f"{100 * r['lbfgs_share']:.1f} %",
-                     "10 %", r["lbfgs_share"] <= TARGETS["share"]))
+        rows.append((f"optimiser share ≤ 10 % of an L-BFGS iteration (default, {r.get('lbfgs_method', '?')})", n,
+                     f"{100 * r['lbfgs_share']:.1f} %", "10 %", r["lbfgs_share"] <= TARGETS["share"]))
         rows.append(("peak memory ≤ 2× the stored trajectory", n,
                      f"{r['mem_c'] / r['trajectory_bytes']:.2f}×", f"{TARGETS['memory']}×",
                      r["mem_c"] <= TARGETS["memory"] * r["trajectory_bytes"]))
@@ -436,9 +445,16 @@ def markdown(results: list[dict], info: dict, repeats: int) -> str:
              lambda r: f"{_mb(r['mem_c-api'])} ({r['mem_c-api'] / r['trajectory_bytes']:.2f}×)")
     t += row("peak memory of ∇φ, JAX",
              lambda r: f"{_mb(r['mem_jax'])} ({r['mem_jax'] / r['trajectory_bytes']:.2f}×)")
-    t += row("L-BFGS: iterations / evaluations", lambda r: f"{r['lbfgs_iterations']} / {r['lbfgs_evaluations']}")
-    t += row("L-BFGS: wall per iteration", lambda r: _ms(r["lbfgs_wall"] / max(r["lbfgs_iterations"], 1)))
-    t += row("**L-BFGS: optimiser share**", lambda r: f"{100 * r['lbfgs_share']:.1f} %")
+    for prefix, label in (("lbfgs", "L-BFGS (default: two-loop)"), ("lbfgs_scipy", "L-BFGS-B (scipy)")):
+        if f"{prefix}_iterations" not in results[0]:
+            continue
+        t += row(f"{label}: iterations / evaluations",
+                 lambda r, p=prefix: f"{r[p + '_iterations']} / {r[p + '_evaluations']}")
+        t += row(f"{label}: wall per iteration",
+                 lambda r, p=prefix: _ms(r[p + "_wall"] / max(r[p + "_iterations"], 1)))
+        t += row(f"{label}: optimiser time per iteration",
+                 lambda r, p=prefix: _ms(r[p + "_t_opt"] / max(r[p + "_iterations"], 1)))
+        t += row(f"**{label}: optimiser share**", lambda r, p=prefix: f"{100 * r[p + '_share']:.1f} %")
     t += "\n## Targets\n\n| target | scenario | measured | limit | |\n|---|---|---|---|---|\n"
     for label, n, measured, limit, ok in targets(results):
         t += f"| {label} | {n} | {measured} | {limit} | {'PASS' if ok else 'FAIL'} |\n"

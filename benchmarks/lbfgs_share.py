@@ -1,0 +1,137 @@
+"""The optimiser's own share of an L-BFGS iteration: scipy's L-BFGS-B vs the two-loop path.
+
+Usage::
+
+    python benchmarks/lbfgs_share.py [--scenario cloth-20 cloth-50 flock-100] [--iterations 25]
+                                     [--repeats 3] [--history 10]
+
+Each scenario is built by ``benchmarks/run.py``'s ``build`` (the same problems as
+the main benchmark), compiled (codegen, the default), and solved with
+``ocp.LBFGS(max_iter=K, method=m)`` for m = "scipy" and "two-loop", the two
+methods alternating for ``--repeats`` rounds (medians reported; a load spike on
+the shared machine hits both alike).
+
+Reported per method:
+
+* share = ``stats["time_optimizer"] / wall_time``, the figure of the benchmark
+  target (wall time not spent inside φ / dφ/du evaluations; it includes the
+  tracker's bookkeeping and the final simulation of the returned controls);
+* optimiser time per iteration = ``stats["time_optimizer"] / iterations``;
+* in-loop optimiser time per iteration: between the first and the last
+  iteration record, wall time minus evaluation time, per iteration (the
+  per-iteration cost alone, without the fixed set-up and final simulation);
+  measured by wrapping ``Tracker.record`` (the library is not modified);
+* evaluations per iteration, wall time per evaluation and per iteration.
+
+All timings are wall clock, as in ``stats``; BLAS is pinned to one thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import run as bench  # noqa: E402  (sets the thread environment before numpy loads)
+
+import numpy as np  # noqa: E402
+
+import ocp  # noqa: E402
+from ocp import _tracking  # noqa: E402
+
+METHODS = ("scipy", "two-loop")
+
+
+class RecordProbe:
+    """Wraps Tracker.record to log (wall, evaluation time, evaluations) at every iteration record."""
+
+    def __init__(self):
+        self.log = []
+        self._orig = _tracking.Tracker.record
+
+    def __enter__(self):
+        probe = self
+
+        def record(tracker, f, g=None, u=None):
+            probe.log.append((tracker.elapsed(), tracker.t_eval, tracker.n_eval))
+            return probe._orig(tracker, f, g, u)
+
+        _tracking.Tracker.record = record
+        return self
+
+    def __exit__(self, *exc):
+        _tracking.Tracker.record = self._orig
+
+
+def one_solve(compiled, method: str, iterations: int, history: int) -> dict:
+    solver = ocp.LBFGS(max_iter=iterations, history=history, method=method, codegen=True)
+    with RecordProbe() as probe:
+        cpu = time.process_time()
+        sol = ocp.solve(compiled, solver)
+        cpu = time.process_time() - cpu
+    st = sol.stats
+    (w0, e0, n0), (w1, e1, n1) = probe.log[0], probe.log[-1]
+    its = max(sol.iterations, 1)
+    return {"method": st["method"], "iterations": sol.iterations, "evaluations": sol.n_evaluations,
+            "status": sol.status.name, "objective": sol.objective, "wall": sol.wall_time, "cpu": cpu,
+            "share": st["time_optimizer"] / sol.wall_time, "opt_per_it": st["time_optimizer"] / its,
+            "loop_opt_per_it": ((w1 - w0) - (e1 - e0)) / max(len(probe.log) - 1, 1),
+            "evals_per_it": (n1 - n0) / max(len(probe.log) - 1, 1),
+            "per_eval": st["time_evaluation"] / max(sol.n_evaluations, 1)}
+
+
+def measure(name: str, iterations: int, repeats: int, history: int) -> dict:
+    problem, _, spec = bench.build(name)
+    compiled = problem.compile()
+    ocp.solve(compiled, ocp.LBFGS(max_iter=1, codegen=True))        # warm-up (loads the library)
+    runs = {m: [] for m in METHODS}
+    for _ in range(repeats):
+        for m in METHODS:
+            runs[m].append(one_solve(compiled, m, iterations, history))
+            r = runs[m][-1]
+            print(f"[{name}] {m:>8}: {r['iterations']} it / {r['evaluations']} ev, share {100 * r['share']:.1f} %, "
+                  f"opt {1e3 * r['opt_per_it']:.1f} ms/it (in loop {1e3 * r['loop_opt_per_it']:.1f}), "
+                  f"{1e3 * r['per_eval']:.1f} ms/eval", flush=True)
+    out = {"scenario": name, "n_controls": spec["n_controls"]}
+    for m, rs in runs.items():
+        out[m] = {k: (float(np.median([r[k] for r in rs])) if isinstance(rs[0][k], float) else rs[0][k])
+                  for k in rs[0]}
+    return out
+
+
+def table(results: list[dict], iterations: int, repeats: int, history: int) -> str:
+    t = (f"L-BFGS, {iterations} iterations, history m = {history}, compiled φ/∇φ; median of {repeats} "
+         "alternating rounds, wall clock.\n\n"
+         "| scenario (n_controls) | method | iterations / evaluations | evaluations per iteration "
+         "| ms per evaluation | wall ms per iteration | optimiser ms per iteration (stats) "
+         "| in-loop optimiser ms per iteration | **share** |\n|---|---|---|---|---|---|---|---|---|\n")
+    for r in results:
+        for m in METHODS:
+            x = r[m]
+            t += (f"| {r['scenario']} ({r['n_controls']}) | {m} | {x['iterations']} / {x['evaluations']} "
+                  f"| {x['evals_per_it']:.2f} | {1e3 * x['per_eval']:.1f} "
+                  f"| {1e3 * x['wall'] / max(x['iterations'], 1):.1f} | {1e3 * x['opt_per_it']:.1f} "
+                  f"| {1e3 * x['loop_opt_per_it']:.1f} | **{100 * x['share']:.1f} %** |\n")
+    return t
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", nargs="+", default=["cloth-20", "cloth-50"], choices=bench.SCENARIOS)
+    ap.add_argument("--iterations", type=int, default=25)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--history", type=int, default=10)
+    args = ap.parse_args(argv)
+    results = [measure(n, args.iterations, args.repeats, args.history) for n in args.scenario]
+    print()
+    print(table(results, args.iterations, args.repeats, args.history))
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    print(f"load average at the end: {load}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
