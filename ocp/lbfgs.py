@@ -36,8 +36,8 @@ class LBFGS:
         Alg. 7.4 in its compact form, 3.5/3.6), for problems without bounds
         only (ValueError otherwise). Both stop on the same tests (gtol, ftol,
         max_iter, max_evaluations) and reach the same optima; per iteration the
-        two-loop path costs about 0.4× L-BFGS-B's own time (measured 5 vs 14 ms
-        at 120 000 controls, 40 vs 105 ms at 750 000: benchmarks/results.md).
+        two-loop path costs 0.3–0.4× L-BFGS-B's own time (measured 4.7 vs 11.3 ms
+        at 120 000 controls, 32 vs 102 ms at 750 000: benchmarks/README.md).
         ``stats["method"]`` says which one ran; the two-loop path also reports
         ``n_skipped_updates`` and ``n_restarts``.
     max_iter : iteration limit.
