@@ -56,17 +56,20 @@ def _hold_interrupts():
 
 
 @contextlib.contextmanager
-def _watch_interrupts():
-    """Note Ctrl-C during a solve (list of signals seen) while still raising KeyboardInterrupt.
+def _watch_interrupts(seen: list[int]):
+    """Note Ctrl-C during a solve in ``seen``; the solver's callback stops the solve.
 
-    Some solvers turn the KeyboardInterrupt into a failure status (IPOPT inside
-    CasADi does); the command line still knows the user stopped the solve.
+    The handler only records the signal: a KeyboardInterrupt raised at an arbitrary
+    point can land inside a CasADi call, which swallows it and goes on. The progress
+    callback, plain Python run once per iteration, raises it instead, and every
+    solver turns that into status INTERRUPTED with the best iterate. A second
+    Ctrl-C raises at once.
     """
-    seen: list[int] = []
 
     def handler(signum, frame):
         seen.append(signum)
-        raise KeyboardInterrupt
+        if len(seen) > 1:
+            raise KeyboardInterrupt
 
     try:
         old = signal.signal(signal.SIGINT, handler)
@@ -128,13 +131,20 @@ def _solve(scenario, solver_name: str, args, result_path: Path, *, u0=None, prev
                         max_iter=getattr(solver_probe, "max_iter", None),
                         save_every=args.save_every if args.save_every and args.save_every > 0 else None,
                         on_save=periodic)
+    stopped: list[int] = []
+
+    def callback(iterate):
+        progress(iterate)
+        if stopped:
+            raise KeyboardInterrupt
+
     solver = scenario.solver(solver_name, max_iter=args.max_iter, time_limit=args.time_limit,
-                             callback=progress)
+                             callback=callback)
     if not args.quiet:
         _say(f"{scenario.name}: solving {problem!r} with {solver_name} "
              f"(Ctrl-C stops and saves the best iterate)", file=sys.stderr)
     try:
-        with _watch_interrupts() as stopped:
+        with _watch_interrupts(stopped):
             solution = solve(problem, solver, u0=u0)
     except KeyboardInterrupt:
         # Interrupted outside the solver's own handling (e.g. while it finished up).
