@@ -171,7 +171,7 @@ def available_solvers() -> list[str]:
     return list(SOLVERS)
 
 
-register_solver("lbfgs", LBFGS, description="L-BFGS-B (scipy), the original paper's optimiser")
+register_solver("lbfgs", LBFGS, description="L-BFGS single shooting: scipy's L-BFGS-B (the paper's optimiser) with bounds, a lean two-loop L-BFGS without")
 register_solver("ipopt", Ipopt, description="IPOPT, single shooting, limited-memory Hessian")
 if "transcription" in {f.name for f in dataclasses.fields(Ipopt)}:
     def _ipopt_ms(**options):
