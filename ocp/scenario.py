@@ -495,17 +495,13 @@ class _ClothType(_ModelType):
                   "grid_shape")
 
     def cls(self):
-        try:
-            from models.cloth import Cloth
-        except ImportError as exc:
-            raise ImportError(f"models.Cloth is not available ({exc})") from None
+        from models import Cloth
+
         return Cloth
 
     def _obstacle_types(self) -> dict:
-        try:
-            from models import obstacles
-        except ImportError:
-            return {}
+        from models import obstacles
+
         base = getattr(obstacles, "Obstacle", None)
         out = {}
         for name, obj in vars(obstacles).items():
@@ -795,14 +791,12 @@ def _build_keyframe(table: _Table, model, x0, dt, n_steps, scale):
 
 # ---------------------------------------------------------------------------- controls
 def _control_types() -> dict:
-    """``[controls] type`` -> (ControlMap class, its option keys); only those this version has."""
-    from . import controls as cm
+    """``[controls] type`` -> (ControlMap class, its option keys)."""
+    from .controls import SharedForce, SplineForces, SubsetForces
 
     out = {"per_particle": (PerParticleForces, [])}
-    for name, cls_name in (("spline", "SplineForces"), ("shared", "SharedForce"), ("subset", "SubsetForces")):
-        cls = getattr(cm, cls_name, None)
-        if cls is not None and dataclasses.is_dataclass(cls):
-            out[name] = (cls, _init_params(cls))
+    for name, cls in (("spline", SplineForces), ("shared", SharedForce), ("subset", SubsetForces)):
+        out[name] = (cls, _init_params(cls))
     return out
 
 
@@ -998,11 +992,7 @@ def scenario_from_text(text: str, *, source: str = "<scenario>", path: Path | No
     if kind not in MODEL_TYPES:
         ctx.fail(("model", "type"), f"unknown model type {kind!r}{_checks.suggest(str(kind), MODEL_TYPES)}")
     mtype = MODEL_TYPES[kind]
-    try:
-        mkeys = mtype.keys()
-    except ImportError as exc:
-        ctx.fail(("model", "type"), f"model type {kind!r} is not available: {exc}")
-    mtable = _Table(ctx, mdata, ("model",), ["type"] + mkeys)
+    mtable = _Table(ctx, mdata, ("model",), ["type"] + mtype.keys())
     model = mtype.build(mtable)
 
     # initial state

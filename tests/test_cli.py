@@ -42,17 +42,7 @@ def keyframe(*args, cwd, timeout=120, check=True):
     return proc
 
 
-def _has_cloth() -> bool:
-    try:
-        from models.cloth import Cloth  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 def _scenario(name):
-    if name.startswith("cloth") and not _has_cloth():
-        pytest.skip("models.Cloth is not available")
     return SCENARIOS / f"{name}.toml"
 
 
@@ -230,7 +220,6 @@ def test_resume_continues_from_saved_controls(tmp_path, solved):
 
 # ---------------------------------------------------------------------------- codegen
 def test_codegen_writes_standalone_c(tmp_path):
-    pytest.importorskip("ocp.codegen")
     proc = keyframe("codegen", SCENARIOS / "flock_path.toml", tmp_path / "c", cwd=tmp_path)
     assert "keyframe.c" in proc.stdout
     assert (tmp_path / "c" / "keyframe.c").stat().st_size > 0

@@ -57,8 +57,7 @@ def free_problem():
 
 
 def cloth_problem(**params):
-    cloth = pytest.importorskip("models.cloth")
-    model = cloth.Cloth.grid(3, 3, **params)
+    model = models.Cloth.grid(3, 3, **params)
     x0, v0 = model.initial_state()
     return ocp.KeyframeProblem(model, x0, v0, 10, 0.01, [ocp.StateKeyframe(step=10, x=x0 + 0.1)], alpha=1e-6)
 

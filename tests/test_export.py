@@ -97,7 +97,6 @@ def flock_result():
 
 @pytest.fixture(scope="module")
 def cloth_result():
-    pytest.importorskip("models.cloth")
     s = scenario_from_text(CLOTH, smoke=False)
     return ocp.Result.from_controls(s, None)
 

@@ -17,24 +17,10 @@ import models
 import ocp
 from ocp import _lbfgs_two_loop
 from ocp._tracking import StopSolve
-from test_closed_form import ALPHA, DT, N, closed_form
+from test_closed_form import lq  # noqa: F401  (the LQ problem and its closed-form optimum)
 from test_reliability import log_spring_problem, slow_problem
 
 TWO_LOOP = ocp.LBFGS(method="two-loop", codegen=False)
-
-
-@pytest.fixture(scope="module")
-def lq():
-    """The linear–quadratic problem of test_closed_form, with its closed-form optimum."""
-    rng = np.random.default_rng(7)
-    masses = np.array([1.0, 2.5])
-    model = models.FreeParticles(2, 2, mass=masses)
-    x0, v0 = rng.normal(size=(2, 2)), rng.normal(size=(2, 2))
-    kfs = [ocp.StateKeyframe(5, x=rng.normal(size=(2, 2)), weight=3.0),
-           ocp.StateKeyframe(N, x=rng.normal(size=(1, 2)), v=np.zeros((1, 2)), particles=[1], weight=2.0)]
-    problem = ocp.KeyframeProblem(model, x0, v0, N, DT, kfs, alpha=ALPHA)
-    u_star, phi_star = closed_form(masses, x0, v0, kfs)
-    return problem, u_star, phi_star
 
 
 def small_flock(dim=2):

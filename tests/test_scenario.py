@@ -17,17 +17,7 @@ SCENARIOS = Path(__file__).resolve().parents[1] / "examples" / "scenarios"
 SHIPPED = ["flock_path", "flock_shapes", "cloth_ring", "cloth_free_edge"]
 
 
-def _has_cloth() -> bool:
-    try:
-        from models.cloth import Cloth  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 def _shipped(name):
-    if name.startswith("cloth") and not _has_cloth():
-        pytest.skip("models.Cloth is not available")
     return SCENARIOS / f"{name}.toml"
 
 
@@ -407,8 +397,6 @@ def test_smoke_subtables_merge_and_their_errors_point_at_smoke():
     ('type = "per_particle"\nlower = -1.0\nupper = 2.0', "PerParticleForces", (10, 4, 2)),
 ])
 def test_controls_table_builds_the_control_map(table, cls, shape):
-    if not hasattr(ocp.controls, cls):
-        pytest.skip(f"ocp.controls.{cls} is not in this version")
     text = FLOCK.replace("[[keyframes]]", f"[controls]\n{table}\n\n[[keyframes]]", 1)
     s = sc.scenario_from_text(text, smoke=False)
     assert type(s.problem.controls).__name__ == cls
