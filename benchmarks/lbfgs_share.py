@@ -40,7 +40,7 @@ import run as bench  # noqa: E402  (sets the thread environment before numpy loa
 import numpy as np  # noqa: E402
 
 import ocp  # noqa: E402
-from ocp import _tracking  # noqa: E402
+from ocp.solvers import tracking as _tracking  # noqa: E402
 
 METHODS = ("scipy", "two-loop")
 

@@ -10,15 +10,15 @@ The whole public API is re-exported here.
 """
 
 from . import codegen, export, plotting
-from ._tracking import Iterate
+from .solvers.tracking import Iterate
 from .adjoint import adjoint_gradient
 from .coarse_to_fine import CoarseToFine, solve_coarse_to_fine, transfer_controls
 from .controls import ControlMap, PerParticleForces, SharedForce, SplineForces, SubsetForces
 from .errors import DivergenceError, StabilityWarning
 from .export import export_result
-from .ipopt import Ipopt
+from .solvers import Ipopt
 from .keyframes import CenterOfMassKeyframe, Keyframe, ShapeKeyframe, StateKeyframe
-from .lbfgs import LBFGS
+from .solvers import LBFGS
 from .problem import KeyframeProblem
 from .results import Result, load_result, save_result
 from .scenario import Scenario, load_scenario

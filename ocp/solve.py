@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from .ipopt import Ipopt
-from .lbfgs import LBFGS
+from .solvers import Ipopt
+from .solvers import LBFGS
 from .problem import KeyframeProblem
 from .solution import Solution
 

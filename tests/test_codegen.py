@@ -21,7 +21,8 @@ import pytest
 
 import models
 import ocp
-from ocp import _cache, codegen
+from ocp import codegen
+from ocp.codegen import cache as _cache
 
 REPO = Path(__file__).resolve().parents[1]
 HAVE_CC = _cache.find_compiler()[0] is not None

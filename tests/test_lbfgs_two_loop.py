@@ -15,8 +15,8 @@ import pytest
 
 import models
 import ocp
-from ocp import _lbfgs_two_loop
-from ocp._tracking import StopSolve
+from ocp.solvers import lbfgs_memory as _lbfgs_two_loop
+from ocp.solvers.tracking import StopSolve
 from test_closed_form import lq  # noqa: F401  (the LQ problem and its closed-form optimum)
 from test_reliability import log_spring_problem, slow_problem
 

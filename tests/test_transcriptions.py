@@ -14,7 +14,7 @@ import pytest
 
 import models
 import ocp
-from ocp.multiple_shooting import expanded_step, transcribe
+from ocp.transcription.multiple_shooting import expanded_step, transcribe
 
 METHODS = {
     "lbfgs": ocp.LBFGS(gtol=1e-11, ftol=1e-15, max_iter=3000, codegen=False),

@@ -25,8 +25,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from .ipopt import Transcribed, force_limit_constraints
-from .objective import objective
+from ..solvers.ipopt import Transcribed, force_limit_constraints
+from ..objective import objective
 
 __all__ = ["transcribe", "expanded_step"]
 

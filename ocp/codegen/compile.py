@@ -38,8 +38,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from . import _cache
-from ._cache import CACHE_ENV, CodegenWarning, CompileError, default_cache_dir
+from . import cache as _cache
+from .cache import CACHE_ENV, CodegenWarning, CompileError, default_cache_dir
 
 __all__ = [
     "CACHE_ENV",

@@ -35,9 +35,9 @@ import casadi as ca
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from . import _checks
-from ._tracking import StopSolve, Tracker
-from .solution import Solution, Status
+from .. import _checks
+from .tracking import StopSolve, Tracker
+from ..solution import Solution, Status
 
 __all__ = ["Ipopt", "Transcribed", "TRANSCRIPTIONS", "force_limit_constraints", "single_shooting"]
 
@@ -302,7 +302,7 @@ class Ipopt:
         """The NLP of ``problem`` under this solver's transcription."""
         exact = self.hessian_approximation == "exact"
         if self.transcription == "multiple_shooting":
-            from .multiple_shooting import transcribe
+            from ..transcription.multiple_shooting import transcribe
 
             return transcribe(problem, u0)
         return single_shooting(problem, u0, exact_hessian=exact)

@@ -51,7 +51,7 @@ import math
 import numpy as np
 from scipy.linalg import blas, solve_triangular
 
-from .solution import Status
+from ..solution import Status
 
 __all__ = ["minimize"]
 

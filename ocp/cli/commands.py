@@ -83,7 +83,7 @@ def _watch_interrupts(seen: list[int]):
 
 
 def _scenario_from_result(result):
-    from .scenario import scenario_from_text
+    from ..scenario import scenario_from_text
 
     record = result.scenario or {}
     if "text" not in record:
@@ -108,9 +108,9 @@ def _out_dir(args, scenario) -> Path:
 
 def _solve(scenario, solver_name: str, args, result_path: Path, *, u0=None, previous=None, label=None):
     """Solve with live progress and periodic saves; save the final result. Returns (result, interrupted)."""
-    from . import solve
+    from .. import solve
     from .progress import Progress
-    from .results import Result, save_result
+    from ..results import Result, save_result
 
     solver_probe = scenario.solver(solver_name, max_iter=args.max_iter, time_limit=args.time_limit)
     if getattr(solver_probe, "codegen", False):
@@ -169,7 +169,7 @@ def _solve(scenario, solver_name: str, args, result_path: Path, *, u0=None, prev
 
 
 def _pictures(scenario, result, out: Path, stem: str, *, convergence: bool) -> dict:
-    from . import plotting
+    from .. import plotting
 
     with contextlib.suppress(KeyboardInterrupt):
         return plotting.save_pictures(scenario.problem, result, out, stem, fps=scenario.output.fps,
@@ -192,7 +192,7 @@ def _report(result, path: Path, pictures: dict) -> None:
 
 # ---------------------------------------------------------------------------- commands
 def cmd_run(args) -> int:
-    from .scenario import load_scenario
+    from ..scenario import load_scenario
 
     scenario = load_scenario(args.scenario, smoke=True if args.smoke else None)
     out = _out_dir(args, scenario)
@@ -205,7 +205,7 @@ def cmd_run(args) -> int:
 
 
 def cmd_resume(args) -> int:
-    from .results import load_result
+    from ..results import load_result
 
     source = Path(args.result)
     previous = load_result(source)
@@ -227,15 +227,15 @@ def cmd_resume(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from . import plotting
-    from .scenario import SOLVERS, available_solvers, load_scenario
+    from .. import plotting
+    from ..scenario import SOLVERS, available_solvers, load_scenario
 
     scenario = load_scenario(args.scenario, smoke=True if args.smoke else None)
     out = _out_dir(args, scenario) / "compare"
     names = args.solvers.split(",") if args.solvers else available_solvers()
     for name in names:
         if name not in SOLVERS:
-            from ._checks import suggest
+            from .._checks import suggest
             raise ValueError(f"unknown solver {name!r}{suggest(name, SOLVERS)}")
     results, interrupted = {}, False
     for name in names:
@@ -268,8 +268,8 @@ def _table(results: dict) -> str:
 
 
 def cmd_simulate(args) -> int:
-    from .results import Result, load_result, save_result
-    from .scenario import load_scenario
+    from ..results import Result, load_result, save_result
+    from ..scenario import load_scenario
 
     source = Path(args.source)
     u, origin = None, "no control"
@@ -302,8 +302,8 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from .export import export_result
-    from .results import load_result
+    from ..export import export_result
+    from ..results import load_result
 
     source = Path(args.result)
     result = load_result(source)
@@ -319,11 +319,11 @@ def cmd_export(args) -> int:
 
 
 def cmd_codegen(args) -> int:
-    from .scenario import load_scenario
+    from ..scenario import load_scenario
 
     scenario = load_scenario(args.scenario, smoke=True if args.smoke else None)
     try:
-        from . import codegen
+        from .. import codegen
     except ImportError as exc:
         raise ValueError(f"the C export (ocp.codegen) is not available in this installation: {exc}") from None
     written = codegen.export(scenario.problem, args.dir)
@@ -367,7 +367,7 @@ def _smoke_option(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser(prog: str = "keyframe") -> argparse.ArgumentParser:
-    from .scenario import available_solvers
+    from ..scenario import available_solvers
 
     raw = argparse.RawDescriptionHelpFormatter
     parser = argparse.ArgumentParser(

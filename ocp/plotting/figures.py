@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from .keyframes import CenterOfMassKeyframe, ShapeKeyframe, StateKeyframe
+from ..keyframes import CenterOfMassKeyframe, ShapeKeyframe, StateKeyframe
 
 __all__ = ["plot_trajectories", "plot_convergence", "plot_keyframe_errors", "animate", "save_pictures",
            "mp4_available", "ffmpeg_path"]
@@ -371,7 +371,7 @@ def save_pictures(problem, result, folder, stem: str = "result", *, fps: float =
     ``STEM_trajectories.png`` and, with ``convergence`` and a history,
     ``STEM_convergence.png``. Returns {kind: path}.
     """
-    from .trajectory import Trajectory
+    from ..trajectory import Trajectory
 
     folder = Path(folder)
     traj = Trajectory(np.asarray(result.x), np.asarray(result.v),

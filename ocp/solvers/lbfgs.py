@@ -14,9 +14,10 @@ import numpy as np
 import scipy.optimize
 from threadpoolctl import threadpool_limits
 
-from . import _checks, _lbfgs_two_loop
-from ._tracking import StopSolve, Tracker
-from .solution import Solution, Status
+from .. import _checks
+from . import lbfgs_memory as _lbfgs_two_loop
+from .tracking import StopSolve, Tracker
+from ..solution import Solution, Status
 
 __all__ = ["LBFGS"]
 

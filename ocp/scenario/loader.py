@@ -110,12 +110,12 @@ from typing import Any, Callable
 
 import numpy as np
 
-from . import _checks
-from .controls import PerParticleForces
-from .ipopt import Ipopt
-from .keyframes import CenterOfMassKeyframe, ShapeKeyframe, StateKeyframe
-from .lbfgs import LBFGS
-from .problem import KeyframeProblem
+from .. import _checks
+from ..controls import PerParticleForces
+from ..solvers import Ipopt
+from ..keyframes import CenterOfMassKeyframe, ShapeKeyframe, StateKeyframe
+from ..solvers import LBFGS
+from ..problem import KeyframeProblem
 
 __all__ = ["Scenario", "Output", "SolverEntry", "load_scenario", "register_solver",
            "available_solvers", "SOLVERS", "smoke_enabled", "scenario_from_text"]
@@ -792,7 +792,7 @@ def _build_keyframe(table: _Table, model, x0, dt, n_steps, scale):
 # ---------------------------------------------------------------------------- controls
 def _control_types() -> dict:
     """``[controls] type`` -> (ControlMap class, its option keys)."""
-    from .controls import SharedForce, SplineForces, SubsetForces
+    from ..controls import SharedForce, SplineForces, SubsetForces
 
     out = {"per_particle": (PerParticleForces, [])}
     for name, cls in (("spline", SplineForces), ("shared", SharedForce), ("subset", SubsetForces)):

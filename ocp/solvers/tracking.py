@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .solution import Solution, Status
+from ..solution import Solution, Status
 
 
 @dataclass(frozen=True)

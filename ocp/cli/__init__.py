@@ -1,0 +1,1 @@
+from .commands import build_parser, main  # noqa: F401  (temporary skeleton)
