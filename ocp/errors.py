@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["DivergenceError", "StabilityWarning"]
+__all__ = ["CodegenWarning", "CompileError", "DivergenceError", "StabilityWarning"]
 
 
 class DivergenceError(ValueError):
@@ -15,3 +15,11 @@ class DivergenceError(ValueError):
 
 class StabilityWarning(UserWarning):
     """The chosen dt exceeds the model's explicit-integration stability estimate."""
+
+
+class CodegenWarning(UserWarning):
+    """Code generation could not be used as asked (no compiler, unwritable cache)."""
+
+
+class CompileError(RuntimeError):
+    """The C compiler ran but failed on the generated source."""

@@ -39,19 +39,13 @@ from pathlib import Path
 
 import casadi as ca
 
+from ..errors import CodegenWarning, CompileError
+
 __all__ = ["CACHE_ENV", "CodegenWarning", "CompileError", "default_cache_dir", "find_compiler"]
 
 CACHE_ENV = "OCP_CACHE_DIR"
 FORMAT = 1  # bump when the layout or the sidecar changes
 _PREFIX = "kf-"
-
-
-class CodegenWarning(UserWarning):
-    """Code generation could not be used as asked (no compiler, unwritable cache)."""
-
-
-class CompileError(RuntimeError):
-    """The C compiler ran but failed on the generated source."""
 
 
 # ---------------------------------------------------------------------------- folder

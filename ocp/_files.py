@@ -1,0 +1,115 @@
+"""Files written safely and values made JSON: the one copy of each, for every module of :mod:`ocp`.
+
+* :func:`atomic_write` opens a temporary file beside the target and renames it
+  onto the target only when the block succeeds (after an fsync), so a reader
+  never sees half a file and an interrupted write leaves the old file in place.
+* :func:`atomic_path` is the same for writers that want a file name, not a file
+  object (matplotlib's ``savefig`` and animation writers).
+* :func:`to_json` turns numpy scalars and small arrays into plain JSON values.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["atomic_path", "atomic_write", "to_json", "write_bytes"]
+
+#: Arrays up to this many entries are written into JSON as lists; larger ones are dropped.
+JSON_ARRAY_LIMIT = 64
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _temporary(path: Path) -> tuple[int, str]:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}")
+    os.chmod(tmp, 0o666 & ~_umask())
+    return fd, tmp
+
+
+@contextlib.contextmanager
+def atomic_write(path, mode: str = "wb"):
+    """Open a temporary file next to ``path``; on success fsync it and rename it onto ``path``.
+
+    On any exception (including KeyboardInterrupt) the temporary file is removed
+    and ``path`` is left as it was.
+    """
+    path = Path(path)
+    fd, tmp = _temporary(path)
+    try:
+        with os.fdopen(fd, mode) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+@contextlib.contextmanager
+def atomic_path(path):
+    """Yield a temporary path with ``path``'s suffix; rename it onto ``path`` if the block succeeds."""
+    path = Path(path)
+    fd, tmp = _temporary(path)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def write_bytes(path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically."""
+    with atomic_write(path) as f:
+        f.write(data)
+
+
+_DROP = object()
+
+
+def to_json(value, *, unknown: str = "drop"):
+    """``value`` as JSON values, recursively.
+
+    numpy scalars become Python numbers, non-finite floats their ``repr`` ("nan",
+    "inf"), arrays of at most ``JSON_ARRAY_LIMIT`` entries lists. Anything else
+    (a large array, an object) is dropped with ``unknown="drop"`` or written as
+    ``str(value)`` with ``unknown="str"``.
+    """
+    out = _clean(value, unknown)
+    return None if out is _DROP else out
+
+
+def _clean(value, unknown):
+    if isinstance(value, dict):
+        items = ((str(k), _clean(v, unknown)) for k, v in value.items())
+        return {k: v for k, v in items if v is not _DROP}
+    if isinstance(value, (list, tuple)):
+        return [v for v in (_clean(v, unknown) for v in value) if v is not _DROP]
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        v = float(value)
+        return v if np.isfinite(v) else repr(v)
+    if isinstance(value, str) or value is None:
+        return value
+    if isinstance(value, np.ndarray) and value.size <= JSON_ARRAY_LIMIT:
+        return _clean(value.tolist(), unknown)
+    if unknown == "str":
+        return str(value)
+    return _DROP
