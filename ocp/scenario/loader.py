@@ -112,9 +112,8 @@ import numpy as np
 
 from .. import _checks
 from ..controls import PerParticleForces
-from ..solvers import Ipopt
 from ..keyframes import CenterOfMassKeyframe, ShapeKeyframe, StateKeyframe
-from ..solvers import LBFGS
+from ..solvers import SOLVERS, SolverEntry, available_solvers, register_solver  # noqa: F401  (re-exported)
 from ..problem import KeyframeProblem
 
 __all__ = ["Scenario", "Output", "SolverEntry", "load_scenario", "register_solver",
@@ -124,61 +123,6 @@ __all__ = ["Scenario", "Output", "SolverEntry", "load_scenario", "register_solve
 def smoke_enabled() -> bool:
     """True when the environment variable ``OCP_SMOKE`` is "1" (small, fast runs)."""
     return os.environ.get("OCP_SMOKE", "") == "1"
-
-
-# ---------------------------------------------------------------------------- solvers
-@dataclass(frozen=True)
-class SolverEntry:
-    """A solver a scenario can name.
-
-    name : the name used in ``[solver]``, ``--solver`` and ``compare``.
-    factory : ``factory(**options) -> solver`` (an object :func:`ocp.solve` accepts).
-    options : the option names a scenario may set for it.
-    description : one line for ``--help``.
-    """
-
-    name: str
-    factory: Callable[..., Any]
-    options: frozenset
-    description: str = ""
-
-
-SOLVERS: dict[str, SolverEntry] = {}
-
-# Settings the command line drives itself; a scenario cannot set them.
-_RESERVED_OPTIONS = frozenset({"callback", "verbose"})
-
-
-def _dataclass_options(cls, drop=()) -> frozenset:
-    return frozenset(f.name for f in dataclasses.fields(cls) if f.init) - _RESERVED_OPTIONS - set(drop)
-
-
-def register_solver(name: str, factory: Callable[..., Any], options=None, description: str = "") -> None:
-    """Make a solver available to scenarios, ``--solver`` and ``compare``.
-
-    ``options`` defaults to the init fields of ``factory`` when it is a dataclass.
-    """
-    if options is None:
-        if not dataclasses.is_dataclass(factory):
-            raise ValueError(f"register_solver({name!r}): give options (the option names) for a "
-                             "factory that is not a dataclass")
-        options = _dataclass_options(factory)
-    SOLVERS[name] = SolverEntry(name, factory, frozenset(options) - _RESERVED_OPTIONS, description)
-
-
-def available_solvers() -> list[str]:
-    """Names of the registered solvers, in registration order."""
-    return list(SOLVERS)
-
-
-register_solver("lbfgs", LBFGS, description="L-BFGS single shooting: scipy's L-BFGS-B (the paper's optimiser) with bounds, a lean two-loop L-BFGS without")
-register_solver("ipopt", Ipopt, description="IPOPT, single shooting, limited-memory Hessian")
-if "transcription" in {f.name for f in dataclasses.fields(Ipopt)}:
-    def _ipopt_ms(**options):
-        return Ipopt(transcription="multiple_shooting", **options)
-
-    register_solver("ipopt-ms", _ipopt_ms, _dataclass_options(Ipopt, drop=("transcription",)),
-                    description="IPOPT, multiple shooting")
 
 
 # ---------------------------------------------------------------------------- locating keys
