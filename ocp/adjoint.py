@@ -1,8 +1,4 @@
-"""The adjoint method written out: an explicit backward sweep, as a readable reference.
-
-The solvers never use this module; they take dφ/du from CasADi's reverse-mode AD
-through the mapaccum rollout, which performs the same computation. The tests
-check that both agree to round-off.
+"""The adjoint method: the backward sweep that gives dφ/du.
 
 With states q_0 … q_N from a forward rollout (all stored), the adjoint states are
 
@@ -13,9 +9,21 @@ and the gradient is
 
     dφ/du = Σ_{i=0}^{N−1} (∂f_i/∂u_i)ᵀ q̂_{i+1} + ∂φ/∂u
 
-where the products (∂f/∂q)ᵀ q̂ and (∂f/∂u)ᵀ q̂ are vector–Jacobian products of
-one step, never Jacobian matrices. For a control map u ↦ C_n u the last line is
-pulled back through C (a linear map, so by its transpose).
+where (∂f/∂q)ᵀ q̂ and (∂f/∂u)ᵀ q̂ are vector–Jacobian products of one step,
+never Jacobian matrices. For a control map u ↦ C_n u the last line is pulled
+back through C (a linear map, so by its transpose).
+
+Two implementations of the same recursion:
+
+* :func:`reverse_sweep`, the one the solvers run. It is the reverse derivative
+  of the rollout (:func:`ocp.rollout.build_rollout` registers it with CasADi as
+  ``adj1_rollout``), a CasADi Function evaluated at the *stored* states, in
+  blocks of ``base`` steps so that its graph and its generated C stay small.
+  Left to itself, CasADi's reverse mode of the nested ``mapaccum`` would re-run
+  the forward sweep inside every loop level to recover the states; this sweep
+  reads them from the forward pass instead.
+* :func:`adjoint_gradient`, a step-by-step numpy reference, written for reading
+  and for the tests, which check that both agree to round-off.
 """
 
 from __future__ import annotations
@@ -23,13 +31,74 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from .objective import objective
+from .objective import applied_forces, objective_of_states
 
-__all__ = ["adjoint_gradient"]
+__all__ = ["adjoint_gradient", "reverse_sweep"]
 
 
+# ---------------------------------------------------------------------------- the sweep the solvers run
+def _sweep_block(vjp: ca.Function, n_state: int, n_force: int, length: int, name: str) -> ca.Function:
+    """Backward sweep over ``length`` steps.
+
+    ``(q_prev (n_state,), Q (n_state, L), U (n_force, L), A (n_state, L), lam (n_state,))
+    -> (lam_out (n_state,), adj_U (n_force, L))``: the states before the L steps
+    are [q_prev, Q[:, :-1]], the states after them Q; A holds the objective's
+    adjoint seeds (∂φ/∂q)ᵀ of those states and lam the adjoint q̂ flowing in from the end.
+    """
+    q_prev = ca.MX.sym("q_prev", n_state)
+    Q, U, A = ca.MX.sym("Q", n_state, length), ca.MX.sym("U", n_force, length), ca.MX.sym("A", n_state, length)
+    lam = ca.MX.sym("lam", n_state)
+    q_after = ca.horzsplit(Q)          # zero-copy column views in the generated code
+    q_before = [q_prev] + q_after[:-1]
+    us, seeds = ca.horzsplit(U), ca.horzsplit(A)
+    adj_u = [None] * length
+    out = lam
+    for k in reversed(range(length)):
+        out, adj_u[k] = vjp(q_before[k], us[k], q_after[k], out + seeds[k])
+    return ca.Function(name, [q_prev, Q, U, A, lam], [out, ca.horzcat(*adj_u)],
+                       ["q_prev", "Q", "U", "A", "lam"], ["lam_out", "adj_U"])
+
+
+def reverse_sweep(step: ca.Function, n_steps: int, base: int, names: tuple) -> ca.Function:
+    """``adj1_rollout(q0, U, out_Q, adj_Q) -> (adj_q0, adj_U)``: the reverse derivative of the rollout.
+
+    step : the one-step Function f(q, u) -> q_next (one output).
+    n_steps : N.
+    base : steps per block (the rollout's ``mapaccum`` base).
+    names : (input names, output names) of the Function, as CasADi's reverse-mode
+        naming rules want them for the rollout's inputs and output.
+
+    Inputs: q0 (n_state,), U (n_force, N), out_Q = [q_1 … q_N] (n_state, N) the
+    stored states, adj_Q (n_state, N) the seeds (∂φ/∂q_n)ᵀ. Outputs: q̂_0
+    (n_state,) and (∂φ/∂u_n)ᵀ for every n (n_force, N).
+    """
+    n_state, n_force = step.nnz_in(0), step.nnz_in(1)
+    vjp = step.reverse(1)
+    q0, U = ca.MX.sym("q0", n_state), ca.MX.sym("U", n_force, n_steps)
+    Q, A = ca.MX.sym("out_Q", n_state, n_steps), ca.MX.sym("adj_Q", n_state, n_steps)
+    length = min(base, n_steps)
+    full = _sweep_block(vjp, n_state, n_force, length, "rollout_adjoint_block")
+    n_full, rest = divmod(n_steps, length)
+    offsets = [k * length for k in range(n_full + 1)] + ([n_steps] if rest else [])
+    Qb, Ub, Ab = (ca.horzsplit(M, offsets) for M in (Q, U, A))
+    lam = ca.MX.zeros(n_state, 1)
+    adj_u = [None] * len(Qb)
+    for b in reversed(range(len(Qb))):
+        q_prev = q0 if b == 0 else Qb[b - 1][:, -1]
+        block = full if Qb[b].size2() == length else _sweep_block(
+            vjp, n_state, n_force, Qb[b].size2(), "rollout_adjoint_tail")
+        lam, adj_u[b] = block(q_prev, Qb[b], Ub[b], Ab[b], lam)
+    return ca.Function("adj1_rollout", [q0, U, Q, A], [lam, ca.horzcat(*adj_u)], *names)
+
+
+# ---------------------------------------------------------------------------- the reference
 def adjoint_gradient(problem, u) -> tuple[np.ndarray, np.ndarray]:
-    """dφ/du by the explicit sweep, and the adjoint states.
+    """dφ/du by the explicit sweep of the module docstring, and the adjoint states.
+
+    Parameters
+    ----------
+    problem : an :class:`ocp.KeyframeProblem`.
+    u : controls, shaped ``problem.u_shape`` or flat (n_controls,).
 
     Returns
     -------
@@ -37,36 +106,29 @@ def adjoint_gradient(problem, u) -> tuple[np.ndarray, np.ndarray]:
     q_hat : (n_steps+1, n_state) adjoint states q̂_0 … q̂_N.
     """
     model, N = problem.model, problem.n_steps
-    n, d = model.n_particles, model.dim
+    n_state = model.n_state
     u = problem.flat_u(u)
     p = problem.parameters
-    # forward sweep, storing every state
-    Q = problem.simulate(u).q.T                                       # (n_state, N+1)
-    # forces u_n = C_n u and the pull-back through C
+    Q = problem.simulate(u).q.T                                       # forward sweep, every state stored
+    # the forces C_n u + e_n, and the pull-back of force adjoints through C
     us = ca.MX.sym("u", problem.n_controls)
-    lam_f = ca.MX.sym("lam", n * d, N)
-    forces = problem.controls.forces(us, N, n, d)
-    F = ca.Function("forces", [us], [forces])
+    forces = applied_forces(problem, us)
+    lam_f = ca.MX.sym("lam", forces.size1(), N)
+    U = np.asarray(ca.Function("forces", [us], [forces])(u))          # (n*d, N)
     pull = ca.Function("pull", [us, lam_f], [ca.jtimes(forces, us, lam_f, True)])
-    U = np.asarray(F(u))                                              # (n*d, N)
-    if problem.exogenous is not None:                                 # e_n, e.g. a flock's wander
-        U = U + problem.exogenous
     # ∂φ/∂q_n for every n, and ∂φ/∂u of the explicit effort term
-    Qs = ca.MX.sym("Q", model.n_state, N + 1)
-    ps = ca.MX.sym("p", p.size)
-    phi_q = objective(Qs, problem.controls.effort(us, N, n, d), ps, problem.layout, problem.keyframes, model)
-    dphi = ca.Function("dphi", [Qs, us, ps], [ca.gradient(phi_q, Qs), ca.gradient(phi_q, us)])
+    Qs, ps = ca.MX.sym("Q", n_state, N + 1), ca.MX.sym("p", p.size)
+    phi = objective_of_states(problem, Qs, us, ps)
+    dphi = ca.Function("dphi", [Qs, us, ps], [ca.gradient(phi, Qs), ca.gradient(phi, us)])
     dphi_dQ, dphi_du = (np.asarray(a) for a in dphi(Q, u, p))
     # one step's vector–Jacobian products
-    q = ca.MX.sym("q", model.n_state)
-    un = ca.MX.sym("u_n", n * d)
-    lam = ca.MX.sym("lam", model.n_state)
-    out = problem.step(q, un)
+    q, un, lam = ca.MX.sym("q", n_state), ca.MX.sym("u_n", U.shape[0]), ca.MX.sym("lam", n_state)
+    out = problem.step_function(q, un)
     vjp = ca.Function("vjp", [q, un, lam], [ca.jtimes(out, q, lam, True), ca.jtimes(out, un, lam, True)])
     # backward sweep
-    q_hat = np.zeros((N + 1, model.n_state))
+    q_hat = np.zeros((N + 1, n_state))
     q_hat[N] = dphi_dQ[:, N]
-    grad_forces = np.zeros((n * d, N))
+    grad_forces = np.zeros(U.shape)
     for i in range(N - 1, -1, -1):
         jq, ju = vjp(Q[:, i], U[:, i], q_hat[i + 1])
         grad_forces[:, i] = np.asarray(ju).ravel()

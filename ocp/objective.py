@@ -5,7 +5,7 @@
 
 with one term per keyframe k (see :mod:`ocp.keyframes`). Everything that a user
 may change without changing the problem's structure is a *parameter*, packed in
-one vector p (layout :class:`Parameters`):
+one vector p (layout :class:`ParameterLayout`):
 
     p = [q_0 (n_state), α (1), w_1 … w_K (K), targets of keyframe 1, …, K]
 
@@ -20,12 +20,17 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-__all__ = ["Parameters", "keyframe_costs", "objective"]
+__all__ = ["ParameterLayout", "Parameters", "applied_forces", "keyframe_costs", "objective",
+           "objective_of_states"]
 
 
 @dataclass(frozen=True)
-class Parameters:
-    """Layout of the parameter vector p: slices into it."""
+class ParameterLayout:
+    """Where each parameter sits in p: slices into it (``problem.layout``).
+
+    n_state : length of q_0.
+    target_sizes : (K,) lengths of the keyframe targets q*_k.
+    """
 
     n_state: int
     target_sizes: tuple[int, ...]
@@ -60,7 +65,7 @@ class Parameters:
                               + [np.asarray(t, float).ravel() for t in targets])
 
 
-def keyframe_costs(Q_all, p, layout: Parameters, keyframes, model):
+def keyframe_costs(Q_all, p, layout: ParameterLayout, keyframes, model):
     """MX vector (K,) of the squared mismatches c_k from states Q_all (n_state, N+1)."""
     nd = model.n_particles * model.dim
     costs = []
@@ -73,8 +78,35 @@ def keyframe_costs(Q_all, p, layout: Parameters, keyframes, model):
     return ca.vertcat(*costs)
 
 
-def objective(Q_all, effort, p, layout: Parameters, keyframes, model):
+def objective(Q_all, effort, p, layout: ParameterLayout, keyframes, model):
     """φ = ½ Σ_k w_k² c_k + ½ α effort (MX scalar)."""
     w = p[layout.weights]
     c = keyframe_costs(Q_all, p, layout, keyframes, model)
     return 0.5 * ca.dot(w**2, c) + 0.5 * p[layout.alpha] * effort
+
+
+#: The former name of :class:`ParameterLayout`.
+Parameters = ParameterLayout
+
+
+# ---------------------------------------------------------------------------- the one assembly
+def applied_forces(problem, u):
+    """C_n u + e_n for every step: MX (n_particles*dim, n_steps), column n acting at step n.
+
+    ``problem`` is an :class:`ocp.KeyframeProblem`; ``u`` the flat MX controls
+    (n_controls,); e_n are the model's exogenous forces (``problem.exogenous``).
+    """
+    model = problem.model
+    forces = problem.controls.forces(u, problem.n_steps, model.n_particles, model.dim)
+    return forces if problem.exogenous is None else forces + ca.DM(problem.exogenous)
+
+
+def objective_of_states(problem, Q_all, u, p):
+    """φ(u, Q) from the states Q_all = [q_0 … q_N] (n_state, N+1), the flat controls u and p (MX scalar).
+
+    Single shooting passes the rollout's states, multiple shooting its state
+    variables, the adjoint reference a symbol: the same φ in all three.
+    """
+    model = problem.model
+    effort = problem.controls.effort(u, problem.n_steps, model.n_particles, model.dim)
+    return objective(Q_all, effort, p, problem.layout, problem.keyframes, model)

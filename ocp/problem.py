@@ -3,34 +3,60 @@
     minimise_u  φ(u, Q) = ½ Σ_{n=0}^{N} ‖W_n (q_n − q*_n)‖² + ½ α Σ_{n=0}^{N−1} ‖C_n u‖²
     subject to  q_{n+1} = f(q_n, C_n u),  q_0 = (x_0, v_0)
 
-posed as single shooting: the states are eliminated by the rollout
-(:mod:`ocp.rollout`), so φ is a function of u alone and dφ/du is CasADi's
-reverse-mode AD through the rollout, which is exactly the adjoint method
-(forward sweep storing q_n, backward sweep for q̂_n; see :mod:`ocp.adjoint`
-for the same recursion written out).
+The states are eliminated by the rollout (:mod:`ocp.rollout`), so φ is a
+function of u alone, and dφ/du comes from the adjoint method: one forward sweep
+storing q_n, one backward sweep for q̂_n (:mod:`ocp.adjoint`).
+
+A problem holds two sets of :class:`ProblemFunctions`: ``graph``, always the
+interpreted CasADi graph (the transcriptions and exact Hessians are built from
+it), and ``functions``, what evaluates — the same graph, or the compiled C that
+:func:`ocp.codegen.compile_problem` loads (``problem.compile()``).
 """
 
 from __future__ import annotations
 
+import copy
 import warnings
-from typing import Sequence
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import ClassVar
 
 import casadi as ca
 import numpy as np
+
+from models import ParticleModel, pack_state, unpack_state
 
 from . import _checks
 from .controls import ControlMap, PerParticleForces
 from .errors import DivergenceError, StabilityWarning
 from .keyframes import Keyframe
-from .objective import Parameters, keyframe_costs, objective
-from .rollout import build_rollout, check_step
+from .objective import ParameterLayout, applied_forces, keyframe_costs, objective_of_states
+from .rollout import build_rollout, check_step, single_output
 from .trajectory import Trajectory
 
-__all__ = ["KeyframeProblem"]
+__all__ = ["KeyframeProblem", "ProblemFunctions"]
 
 
-def _pack_state(x, v):
-    return np.concatenate([np.asarray(x, float).ravel(), np.asarray(v, float).ravel()])
+@dataclass(frozen=True, eq=False)
+class ProblemFunctions:
+    """The CasADi Functions a problem evaluates, all of (u (n_controls,), p (n_p,)) unless stated.
+
+    simulate : (u, p) -> Q (n_state, N+1), the states q_0 … q_N.
+    objective : (u, p) -> φ (1,).
+    objective_gradient : (u, p) -> (φ (1,), dφ/du (n_controls,)).
+    keyframe_errors : (Q (n_state, N+1), p) -> (K,) RMS error of each keyframe [m or m/s].
+    compile_info : None for the interpreted graph; an :class:`ocp.codegen.CompileInfo`
+        for functions from :func:`ocp.codegen.compile_problem` (compiled C, or the
+        graph itself when compilation fell back to the VM).
+    """
+
+    simulate: ca.Function
+    objective: ca.Function
+    objective_gradient: ca.Function
+    keyframe_errors: ca.Function
+    compile_info: object | None = None
+
+    NAMES: ClassVar[tuple[str, ...]] = ("simulate", "objective", "objective_gradient", "keyframe_errors")
 
 
 class KeyframeProblem:
@@ -60,14 +86,24 @@ class KeyframeProblem:
     n_controls : length of the flat control vector u.
     u_shape : shape of the control array, (n_steps, n_particles, dim) by default.
     parameters : the numeric parameter vector p (see :mod:`ocp.objective`).
+    layout : the :class:`ocp.objective.ParameterLayout` of p.
+    step_function : the model's one-step Function f(q, u) -> q_next.
+    rollout : (q0, U) -> [q_1 … q_N], the mapaccum of f (:mod:`ocp.rollout`).
+    graph : the interpreted :class:`ProblemFunctions`.
+    functions : the :class:`ProblemFunctions` that evaluate (``graph``, or compiled C).
+    compile_info : ``functions.compile_info`` (None unless from ``compile()``).
+
+    A problem is immutable: ``replace()`` gives a changed copy, ``compile()`` a
+    copy evaluating through generated C.
     """
 
     def __init__(self, model, x0, v0, n_steps: int, dt: float, keyframes: Sequence[Keyframe],
                  alpha: float = 1e-3, u_bounds=None, controls: ControlMap | None = None,
                  base: int = 10, force_limit: float | None = None):
-        for attr in ("n_particles", "dim", "masses", "n_state", "step_function"):
-            if not hasattr(model, attr):
-                raise TypeError(f"model must meet the model protocol (models.protocol); it has no {attr!r}")
+        if not isinstance(model, ParticleModel):
+            missing = [a for a in ("n_particles", "dim", "masses", "n_state", "step_function")
+                       if not hasattr(model, a)]
+            raise TypeError(f"model must meet the model protocol (models.protocol); it has no {missing[0]!r}")
         n, d = int(model.n_particles), int(model.dim)
         masses = np.asarray(model.masses, dtype=float)
         if masses.shape != (n,) or not np.all(np.isfinite(masses)) or np.any(masses <= 0):
@@ -99,12 +135,19 @@ class KeyframeProblem:
         self.force_limit = (None if force_limit is None
                             else _checks.real("force_limit", force_limit, positive=True))
         targets = [kf.target_vector(model) for kf in keyframes]
-        self.layout = Parameters(model.n_state, tuple(t.size for t in targets))
-        self.parameters = self.layout.pack(_pack_state(self.x0, self.v0), self.alpha,
+        self.layout = ParameterLayout(model.n_state, tuple(t.size for t in targets))
+        self.parameters = self.layout.pack(pack_state(self.x0, self.v0), self.alpha,
                                            [kf.weight for kf in keyframes], targets)
         self.exogenous = self._exogenous()
         self._warn_if_unstable()
         self._build()
+        self._frozen = True
+
+    def __setattr__(self, name, value):
+        if getattr(self, "_frozen", False):
+            raise AttributeError(f"KeyframeProblem is immutable; use problem.replace({name}=...) for a "
+                                 "changed copy")
+        object.__setattr__(self, name, value)
 
     # ------------------------------------------------------------------ construction
     def _exogenous(self) -> np.ndarray | None:
@@ -118,10 +161,6 @@ class KeyframeProblem:
             raise ValueError(f"model.exogenous_forces(n_steps, dt) must return finite values of shape "
                              f"{(self.n_steps, n, d)}, got {e.shape}")
         return e.reshape(self.n_steps, n * d).T.copy() if np.any(e) else None
-
-    def applied_forces(self, forces):
-        """C_n u + e_n: the control forces (n_particles*dim, n_steps) plus the model's exogenous forces."""
-        return forces if self.exogenous is None else forces + ca.DM(self.exogenous)
 
     def _warn_if_unstable(self):
         estimate = getattr(self.model, "max_stable_dt", None)
@@ -161,38 +200,62 @@ class KeyframeProblem:
 
     def _build(self):
         model, N = self.model, self.n_steps
-        n, d = model.n_particles, model.dim
         step = model.step_function(self.dt)
-        check_step(step, model.n_state, n * d)
-        self.step = step
-        self.rollout = build_rollout(step, N, self.base)
+        check_step(step, model.n_state, model.n_particles * model.dim)
+        self.step_function = single_output(step)
+        self.rollout = build_rollout(self.step_function, N, self.base)
         u = ca.MX.sym("u", self.n_controls)
         p = ca.MX.sym("p", self.layout.size)
-        forces = self.applied_forces(self.controls.forces(u, N, n, d))
         q0 = p[self.layout.q0]
-        Q_all = ca.horzcat(q0, self.rollout(q0, forces))
-        effort = self.controls.effort(u, N, n, d)
-        phi = objective(Q_all, effort, p, self.layout, self.keyframes, model)
+        Q_all = ca.horzcat(q0, self.rollout(q0, applied_forces(self, u)))
+        phi = objective_of_states(self, Q_all, u, p)
         Qs = ca.MX.sym("Q", model.n_state, N + 1)
         counts = ca.DM([kf.count(model) for kf in self.keyframes])
         errors = ca.sqrt(keyframe_costs(Qs, p, self.layout, self.keyframes, model) / counts)
-        self.symbols = {"u": u, "p": p, "phi": phi, "forces": forces, "Q": Q_all}
-        self.functions = {
-            "simulate": ca.Function("simulate", [u, p], [Q_all], ["u", "p"], ["Q"]),
-            "objective": ca.Function("objective", [u, p], [phi], ["u", "p"], ["phi"]),
-            "objective_gradient": ca.Function("objective_gradient", [u, p], [phi, ca.gradient(phi, u)],
-                                              ["u", "p"], ["phi", "grad"]),
-            "keyframe_errors": ca.Function("keyframe_errors", [Qs, p], [errors], ["Q", "p"], ["errors"]),
-        }
+        self.graph = ProblemFunctions(
+            simulate=ca.Function("simulate", [u, p], [Q_all], ["u", "p"], ["Q"]),
+            objective=ca.Function("objective", [u, p], [phi], ["u", "p"], ["phi"]),
+            objective_gradient=ca.Function("objective_gradient", [u, p], [phi, ca.gradient(phi, u)],
+                                           ["u", "p"], ["phi", "grad"]),
+            keyframe_errors=ca.Function("keyframe_errors", [Qs, p], [errors], ["Q", "p"], ["errors"]))
+        self.functions = self.graph
+
+    # ------------------------------------------------------------------ views
+    @property
+    def step(self) -> ca.Function:
+        """The former name of :attr:`step_function`."""
+        return self.step_function
+
+    @property
+    def mapaccum_base(self) -> int:
+        """Steps unrolled per loop level of the rollout's ``mapaccum`` (the ``base=`` argument)."""
+        return self.base
+
+    @property
+    def compile_info(self):
+        """How ``functions`` evaluate: None (the interpreted graph) or an :class:`ocp.codegen.CompileInfo`."""
+        return self.functions.compile_info
+
+    def with_functions(self, functions: ProblemFunctions) -> KeyframeProblem:
+        """This problem evaluating through ``functions`` (same inputs and outputs as ``graph``).
+
+        The one way a problem gets compiled functions; used by
+        :func:`ocp.codegen.compile_problem`. Everything else is shared.
+        """
+        if not isinstance(functions, ProblemFunctions):
+            raise TypeError(f"functions must be an ocp.ProblemFunctions, got {type(functions).__name__}")
+        out = copy.copy(self)
+        object.__setattr__(out, "functions", functions)
+        return out
 
     # ------------------------------------------------------------------ helpers
     def flat_u(self, u) -> np.ndarray:
         """u as a flat float vector (n_controls,); accepts the shaped array too."""
         if u is None:
             return np.zeros(self.n_controls)
-        arr = np.asarray(u, dtype=float) if not isinstance(u, (str, bytes)) else None
-        if arr is None:
+        if isinstance(u, (str, bytes)):
             raise TypeError("u must be a numeric array")
+        arr = np.asarray(u, dtype=float)
         if arr.size != self.n_controls:
             raise ValueError(f"u has {arr.size} entries (shape {arr.shape}); expected shape "
                              f"{self.u_shape} or a flat vector of n_controls = {self.n_controls}")
@@ -216,12 +279,11 @@ class KeyframeProblem:
         With ``check`` a rollout that becomes NaN or inf raises
         :class:`ocp.DivergenceError` naming the first bad step.
         """
-        Q = np.asarray(self.functions["simulate"](self.flat_u(u), self.parameters)).T
+        Q = np.asarray(self.functions.simulate(self.flat_u(u), self.parameters)).T
         if check:
             self._check_finite(Q)
-        nd = self.model.n_particles * self.model.dim
-        shape = (self.n_steps + 1, self.model.n_particles, self.model.dim)
-        return Trajectory(Q[:, :nd].reshape(shape).copy(), Q[:, nd:].reshape(shape).copy(), self.dt)
+        x, v = unpack_state(Q, self.model.n_particles, self.model.dim)
+        return Trajectory(x.copy(), v.copy(), self.dt)
 
     def _check_finite(self, Q):
         bad = ~np.all(np.isfinite(Q), axis=1)
@@ -245,7 +307,7 @@ class KeyframeProblem:
 
     def objective(self, u) -> float:
         """φ(u) (float)."""
-        return float(self.functions["objective"](self.flat_u(u), self.parameters))
+        return float(self.functions.objective(self.flat_u(u), self.parameters))
 
     def gradient(self, u) -> np.ndarray:
         """dφ/du by reverse-mode AD (the adjoint method), shaped like u."""
@@ -253,24 +315,26 @@ class KeyframeProblem:
 
     def objective_and_gradient(self, u) -> tuple[float, np.ndarray]:
         """(φ(u), dφ/du) in one forward and one backward sweep; gradient shaped like u."""
-        f, g = self.functions["objective_gradient"](self.flat_u(u), self.parameters)
+        f, g = self.functions.objective_gradient(self.flat_u(u), self.parameters)
         return float(f), self._like(np.asarray(g).ravel(), u)
 
     def keyframe_errors(self, u=None, trajectory: Trajectory | None = None) -> np.ndarray:
         """(K,) RMS error √(c_k / m_k) of each keyframe [m or m/s]."""
         traj = self.simulate(u) if trajectory is None else trajectory
-        return np.asarray(self.functions["keyframe_errors"](traj.q.T, self.parameters)).ravel()
+        return np.asarray(self.functions.keyframe_errors(traj.q.T, self.parameters)).ravel()
 
-    def compile(self, **options) -> "KeyframeProblem":
+    def compile(self, **options) -> KeyframeProblem:
         """This problem with its functions evaluated by generated, compiled C.
 
         See :func:`ocp.codegen.compile_problem` for the options and the cache.
+        The one upward import of the package (codegen sits above problem), kept
+        so that the method reads naturally; tests/test_layers.py lists it.
         """
-        from .codegen import compile_problem
+        from .codegen import compile_problem  # the documented exception to the layer order
 
         return compile_problem(self, **options)
 
-    def replace(self, **changes) -> "KeyframeProblem":
+    def replace(self, **changes) -> KeyframeProblem:
         """A copy with some constructor arguments changed (x0, v0, keyframes, alpha, …)."""
         args = dict(model=self.model, x0=self.x0, v0=self.v0, n_steps=self.n_steps, dt=self.dt,
                     keyframes=self.keyframes, alpha=self.alpha,

@@ -36,12 +36,11 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from .. import _checks
-from .tracking import StopSolve, Tracker
 from ..solution import Solution, Status
+from ..transcription import NLP, TRANSCRIPTIONS, transcribe
+from .tracking import StopSolve, Tracker
 
-__all__ = ["Ipopt", "Transcribed", "TRANSCRIPTIONS", "force_limit_constraints", "single_shooting"]
-
-TRANSCRIPTIONS = ("single_shooting", "multiple_shooting")
+__all__ = ["Ipopt"]
 
 _STATUS = {
     "Solve_Succeeded": Status.CONVERGED,
@@ -58,82 +57,8 @@ _STATUS = {
 }
 
 
-# ---------------------------------------------------------------------------- transcriptions
-@dataclass(frozen=True, eq=False)
-class Transcribed:
-    """A keyframe problem written as an NLP for ``casadi.nlpsol``.
-
-        minimise_w f(w; p)   subject to   lbx <= w <= ubx,  lbg <= g(w; p) <= ubg
-
-    Attributes
-    ----------
-    nlp : {"x": w, "p": p, "f": f, "g": g} (MX; g may be empty).
-    x0 : (n_w,) initial guess of w.
-    lbx, ubx : (n_w,) bounds on w (±inf where unbounded).
-    lbg, ubg : (n_g,) bounds on g.
-    n_u : the controls u are ``w[:n_u]`` (C-order ravel of ``problem.u_shape``).
-    force_rows : slice of g holding the force-limit constraints ‖f‖² (empty if none).
-    name : "single_shooting" or "multiple_shooting".
-    """
-
-    nlp: dict
-    x0: np.ndarray
-    lbx: np.ndarray
-    ubx: np.ndarray
-    lbg: np.ndarray
-    ubg: np.ndarray
-    n_u: int
-    force_rows: slice
-    name: str
-
-    @property
-    def n_w(self) -> int:
-        return int(self.x0.size)
-
-    @property
-    def n_g(self) -> int:
-        return int(self.lbg.size)
-
-
-def _control_bounds(problem) -> tuple[np.ndarray, np.ndarray]:
-    if problem.u_bounds is None:
-        return np.full(problem.n_controls, -np.inf), np.full(problem.n_controls, np.inf)
-    return problem.u_bounds[0].copy(), problem.u_bounds[1].copy()
-
-
-def force_limit_constraints(problem, u) -> tuple[ca.MX, np.ndarray, np.ndarray]:
-    """(g, lbg, ubg) of the force limit: g = ‖f‖² (M,) for each distinct force f = (C_n u)_i.
-
-    Empty when ``problem.force_limit`` is None. u is the flat MX control vector.
-    """
-    if problem.force_limit is None:
-        return ca.MX(0, 1), np.zeros(0), np.zeros(0)
-    model = problem.model
-    V = problem.controls.force_vectors(u, problem.n_steps, model.n_particles, model.dim)
-    g = ca.sum1(V**2).T
-    M = g.numel()
-    return g, np.full(M, -np.inf), np.full(M, problem.force_limit**2)
-
-
-def single_shooting(problem, u0: np.ndarray, exact_hessian: bool = False) -> Transcribed:
-    """The single-shooting NLP: w = u, f = φ(u) by the rollout, g = the force limit (if any).
-
-    With ``exact_hessian`` the interpreted graph is used (compiled code has first
-    derivatives only); otherwise the compiled φ if the problem is compiled.
-    """
-    sym = problem.symbols
-    if exact_hessian:
-        sym = getattr(problem, "interpreted", problem).symbols
-    u = sym["u"]
-    g, lbg, ubg = force_limit_constraints(problem, u)
-    lbx, ubx = _control_bounds(problem)
-    return Transcribed(nlp={"x": u, "p": sym["p"], "f": sym["phi"], "g": g},
-                       x0=np.asarray(u0, float).copy(), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg,
-                       n_u=problem.n_controls, force_rows=slice(0, lbg.size), name="single_shooting")
-
-
 # ---------------------------------------------------------------------------- progress
-class _Progress(ca.Callback):
+class _IterationCallback(ca.Callback):
     """IPOPT iteration callback: records φ(u_k) and forwards to the tracker.
 
     For single shooting the NLP's f is φ(u). For multiple shooting f(w) is not
@@ -141,7 +66,7 @@ class _Progress(ca.Callback):
     best iterate is kept only among those meeting the force limit.
     """
 
-    def __init__(self, tracker: Tracker, tr: Transcribed, n_p: int, rollout_objective: bool,
+    def __init__(self, tracker: Tracker, tr: NLP, n_p: int, rollout_objective: bool,
                  force_limit: float | None):
         ca.Callback.__init__(self)
         self.tracker, self.tr, self.n_p = tracker, tr, n_p
@@ -298,20 +223,16 @@ class Ipopt:
             opts[k if "." in k else f"ipopt.{k}"] = v
         return opts
 
-    def transcribe(self, problem, u0: np.ndarray) -> Transcribed:
+    def transcribe(self, problem, u0: np.ndarray) -> NLP:
         """The NLP of ``problem`` under this solver's transcription."""
-        exact = self.hessian_approximation == "exact"
-        if self.transcription == "multiple_shooting":
-            from ..transcription.multiple_shooting import transcribe
-
-            return transcribe(problem, u0)
-        return single_shooting(problem, u0, exact_hessian=exact)
+        return transcribe(problem, self.transcription, u0,
+                          exact_hessian=self.hessian_approximation == "exact")
 
     def run(self, problem, u0: np.ndarray) -> Solution:
         tracker = Tracker(problem, None, self.callback, self.verbose, self.name)
         t_setup = time.perf_counter()
         tr = self.transcribe(problem, u0)
-        progress = _Progress(tracker, tr, problem.layout.size,
+        progress = _IterationCallback(tracker, tr, problem.layout.size,
                              rollout_objective=tr.name != "single_shooting",
                              force_limit=problem.force_limit)
         opts = self.nlp_options()
@@ -327,6 +248,7 @@ class Ipopt:
         if tr.n_g:
             args["lbg"], args["ubg"] = tr.lbg, tr.ubg
         res = None
+        error = None  # the text of an evaluation error that stopped IPOPT
         # CasADi swallows a KeyboardInterrupt raised inside IPOPT's evaluations, so
         # Ctrl-C only sets a flag here and the iteration callback asks IPOPT to stop.
         previous = None
@@ -344,7 +266,7 @@ class Ipopt:
             except RuntimeError as exc:  # evaluation errors inside IPOPT
                 progress.stop = progress.stop or Status.FAILED
                 u_final = None
-                tracker.stats_message = str(exc)
+                error = str(exc).strip()
             finally:
                 if previous is not None:
                     signal.signal(signal.SIGINT, previous)
@@ -354,14 +276,15 @@ class Ipopt:
         t_eval = sum(v for k, v in stats.items() if k.startswith("t_wall_nlp_") and isinstance(v, float))
         n_eval = sum(v for k, v in stats.items() if k.startswith("n_call_nlp_") and isinstance(v, int))
         if u_final is not None:
-            f = float(problem.functions["objective"](u_final, problem.parameters))
+            f = float(problem.functions.objective(u_final, problem.parameters))
             if status is Status.CONVERGED or (np.isfinite(f) and f <= tracker.best_f):
                 # converged: the final point, projected onto the bounds and meeting the
                 # constraints, wins over an earlier iterate that was (slightly) outside them
                 tracker.best_f, tracker.best_u = f, u_final
         if tracker.best_u is not None and problem.u_bounds is not None:
             tracker.best_u = np.clip(tracker.best_u, *problem.u_bounds)  # IPOPT's relaxed bounds
-        keep = {"return_status": ret, "message": ret, "iter_count": stats.get("iter_count", 0),
+        message = ret if error is None else (f"{ret}: {error}" if ret else error)
+        keep = {"return_status": ret, "message": message, "iter_count": stats.get("iter_count", 0),
                 "time_evaluation": t_eval, "n_evaluations": n_eval,
                 "t_wall_total": stats.get("t_wall_total"), "transcription": tr.name,
                 "hessian": self.hessian_approximation, "n_variables": tr.n_w, "n_constraints": tr.n_g,

@@ -73,9 +73,9 @@ class Tracker:
 
     def __init__(self, problem, time_limit=None, callback=None, verbose=False, solver_name=""):
         self.problem = problem
-        self.fg_fn = problem.functions["objective_gradient"]
+        self.fg_fn = problem.functions.objective_gradient
         self.fg_call = BufferedCall(self.fg_fn, problem.parameters)
-        self.f_fn = problem.functions["objective"]
+        self.f_fn = problem.functions.objective
         self.p = problem.parameters
         self.time_limit = time_limit
         self.callback = callback

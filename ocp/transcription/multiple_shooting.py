@@ -25,8 +25,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ..solvers.ipopt import Transcribed, force_limit_constraints
-from ..objective import objective
+from ..objective import applied_forces, objective_of_states
+from .nlp import NLP, control_bounds, force_limit_constraints
 
 __all__ = ["transcribe", "expanded_step"]
 
@@ -46,45 +46,43 @@ def expanded_step(step: ca.Function) -> ca.Function:
         return step
 
 
-def transcribe(problem, u0: np.ndarray) -> Transcribed:
+def transcribe(problem, u0: np.ndarray) -> NLP:
     """The multiple-shooting NLP of ``problem`` (see the module docstring).
 
     Parameters
     ----------
     problem : an :class:`ocp.KeyframeProblem` (compiled or not; the NLP is built
-        from its interpreted step Function).
+        from its step Function; only the initial rollout uses ``problem.functions``).
     u0 : (n_controls,) initial controls; the states start at their rollout.
 
     Returns
     -------
-    An :class:`ocp.ipopt.Transcribed`: w = [u; vec(Q)], Q = [q_1 … q_N]
+    An :class:`ocp.transcription.NLP`: w = [u; vec(Q)], Q = [q_1 … q_N]
     (n_state, N); g = [vec(defects); force limits]; lbg = ubg = 0 on the defects.
     """
-    base = getattr(problem, "interpreted", problem)
-    model, N = base.model, base.n_steps
-    n, d, ns = model.n_particles, model.dim, model.n_state
-    u = ca.MX.sym("u", base.n_controls)
+    model, N = problem.model, problem.n_steps
+    ns = model.n_state
+    u = ca.MX.sym("u", problem.n_controls)
     Q = ca.MX.sym("Q", ns, N)
-    p = ca.MX.sym("p", base.layout.size)
-    q0 = p[base.layout.q0]
-    forces = base.applied_forces(base.controls.forces(u, N, n, d))  # (n*d, N): column n is C_n u + e_n
-    Q_all = ca.horzcat(q0, Q)                                   # (n_state, N+1)
-    f_all = expanded_step(base.step).map(N)                     # q_{n+1} = f(q_n, C_n u), all n at once
+    p = ca.MX.sym("p", problem.layout.size)
+    q0 = p[problem.layout.q0]
+    forces = applied_forces(problem, u)                          # (n*d, N): column n is C_n u + e_n
+    Q_all = ca.horzcat(q0, Q)                                    # (n_state, N+1)
+    f_all = expanded_step(problem.step_function).map(N)          # q_{n+1} = f(q_n, C_n u), all n at once
     defects = Q - f_all(Q_all[:, :N], forces)
-    phi = objective(Q_all, base.controls.effort(u, N, n, d), p, base.layout, base.keyframes, model)
-    g_force, lbg_force, ubg_force = force_limit_constraints(base, u)
+    phi = objective_of_states(problem, Q_all, u, p)
+    g_force, lbg_force, ubg_force = force_limit_constraints(problem, u)
     w = ca.vertcat(u, ca.vec(Q))
     g = ca.vertcat(ca.vec(defects), g_force)
     # initial guess: the states of the rollout of u0 (a feasible start)
     u0 = np.asarray(u0, dtype=float).ravel()
-    Q0 = np.asarray(problem.functions["simulate"](u0, problem.parameters))[:, 1:]
+    Q0 = np.asarray(problem.functions.simulate(u0, problem.parameters))[:, 1:]
     x0 = np.concatenate([u0, Q0.ravel(order="F")])
-    n_u, n_def = base.n_controls, ns * N
+    n_u, n_def = problem.n_controls, ns * N
     lbx = np.full(x0.size, -np.inf)
     ubx = np.full(x0.size, np.inf)
-    if base.u_bounds is not None:
-        lbx[:n_u], ubx[:n_u] = base.u_bounds
+    lbx[:n_u], ubx[:n_u] = control_bounds(problem)
     lbg = np.concatenate([np.zeros(n_def), lbg_force])
     ubg = np.concatenate([np.zeros(n_def), ubg_force])
-    return Transcribed(nlp={"x": w, "p": p, "f": phi, "g": g}, x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg,
+    return NLP(nlp={"x": w, "p": p, "f": phi, "g": g}, x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg,
                        n_u=n_u, force_rows=slice(n_def, n_def + lbg_force.size), name="multiple_shooting")
