@@ -29,12 +29,18 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
 from .problem import KeyframeProblem
 from .solution import Solution
+from .solve import solve
+
+#: Smallest length scale [m] (avoids 0/0 when all particles coincide).
+_TINY = 1e-300
+#: Relative distance below which a fine particle sits on a coarse one and copies its force.
+_COINCIDENT = 1e-12
 
 __all__ = ["CoarseToFine", "solve_coarse_to_fine", "space_weights", "time_weights", "transfer_controls"]
 
@@ -65,9 +71,9 @@ def _nearest_weights(x_c: np.ndarray, x_f: np.ndarray, k: int) -> np.ndarray:
     d = np.linalg.norm(x_f[:, None, :] - x_c[None, :, :], axis=-1)          # (n_f, n_c)
     idx = np.argsort(d, axis=1)[:, :k]
     dk = np.take_along_axis(d, idx, axis=1)
-    scale = max(float(np.max(d)), 1e-300)
-    w = 1.0 / np.maximum(dk / scale, 1e-12) ** 2
-    exact = dk[:, 0] <= 1e-12 * scale
+    scale = max(float(np.max(d)), _TINY)
+    w = 1.0 / np.maximum(dk / scale, _COINCIDENT) ** 2
+    exact = dk[:, 0] <= _COINCIDENT * scale
     w[exact] = 0.0
     w[exact, 0] = 1.0
     W = np.zeros_like(d)
@@ -210,8 +216,6 @@ def solve_coarse_to_fine(problems: Sequence[KeyframeProblem], solver=None, *, so
     space, per_mass : passed to :func:`transfer_controls`.
     u0 : initial controls of the coarsest level (zeros by default).
     """
-    from .solve import solve
-
     problems = tuple(problems)
     if len(problems) < 2:
         raise ValueError("solve_coarse_to_fine needs at least two problems, coarsest first")

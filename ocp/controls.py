@@ -41,6 +41,7 @@ inside the box of the knot values: a box bound on the knots bounds the forces.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import casadi as ca
 import numpy as np
@@ -51,6 +52,11 @@ from . import _checks
 
 __all__ = ["ControlMap", "PerParticleForces", "SharedForce", "SplineForces", "SubsetForces",
            "bspline_basis"]
+
+#: Tolerances and iteration budget (× the number of controls) of the minimum-norm fit
+#: used when CᵀC is singular (a rank-deficient control map).
+_LSQR_TOL = 1e-14
+_LSQR_ITERATIONS = 10
 
 
 def bspline_basis(n_steps: int, n_knots: int, degree: int = 3) -> np.ndarray:
@@ -148,7 +154,7 @@ class ControlMap:
         except RuntimeError:
             u = None
         if u is None or not np.all(np.isfinite(u)):  # rank-deficient map: minimum-norm solution
-            u = spla.lsqr(C, F.ravel(), atol=1e-14, btol=1e-14, iter_lim=10 * C.shape[1])[0]
+            u = spla.lsqr(C, F.ravel(), atol=_LSQR_TOL, btol=_LSQR_TOL, iter_lim=_LSQR_ITERATIONS * C.shape[1])[0]
         return np.asarray(u, dtype=float).reshape(self.shape(n_steps, n_particles, dim))
 
 
@@ -168,19 +174,21 @@ class _Factored(ControlMap):
 
     n_knots: int | None
     degree: int
+    #: True if one block of U drives every particle (P = 1 ⊗ I); then U has no particle axis.
+    shared: ClassVar[bool] = False
 
     # -- the pieces ----------------------------------------------------------------------
     def _columns(self, n_particles: int) -> int:
-        """m, the number of particle blocks of U."""
+        """m, the number of particle blocks of U (1 for a shared force)."""
         raise NotImplementedError
 
     def _particle_matrix(self, n_particles: int, dim: int) -> sps.csr_matrix | None:
         """P (n_particles*dim, m*dim), or None for the identity."""
         raise NotImplementedError
 
-    def _multiplicity(self) -> int | None:
-        """How many particles each column of P reaches (None: n_particles)."""
-        return 1
+    def _reach(self, n_particles: int) -> int:
+        """How many particles each block of U drives."""
+        return n_particles if self.shared else 1
 
     def _time_steps(self, n_steps: int) -> int:
         if self.n_knots is None:
@@ -195,45 +203,40 @@ class _Factored(ControlMap):
         """B (n_steps, T), or None for the identity (one control per step)."""
         if self.n_knots is None:
             return None
-        self._time_steps(n_steps)
-        return bspline_basis(n_steps, self.n_knots, self.degree)
+        return bspline_basis(n_steps, self._time_steps(n_steps), self.degree)
 
     # -- ControlMap ----------------------------------------------------------------------
     def shape(self, n_steps, n_particles, dim):
-        m = self._columns(n_particles)
         T = self._time_steps(n_steps)
-        return (T, dim) if m is None else (T, m, dim)
+        return (T, dim) if self.shared else (T, self._columns(n_particles), dim)
 
     def _in_time(self, u, n_steps, n_particles, dim):
         """G = U · Bᵀ (m*dim, n_steps): the distinct forces at every step."""
-        m = self._columns(n_particles)
         T = self._time_steps(n_steps)
-        U = ca.reshape(u, (1 if m is None else m) * dim, T)
+        U = ca.reshape(u, self._columns(n_particles) * dim, T)
         B = self._basis(n_steps)
         return U if B is None else ca.mtimes(U, ca.DM(sps.csc_matrix(B.T)))
 
     def forces(self, u, n_steps, n_particles, dim):
         G = self._in_time(u, n_steps, n_particles, dim)
-        if self._columns(n_particles) is None:  # one block for every particle
+        if self.shared:  # one block for every particle
             return ca.repmat(G, n_particles, 1)
         P = self._particle_matrix(n_particles, dim)
         return G if P is None else ca.mtimes(ca.DM(P.tocsc()), G)
 
     def effort(self, u, n_steps, n_particles, dim):
-        reach = self._multiplicity()
         G = self._in_time(u, n_steps, n_particles, dim)
-        return (n_particles if reach is None else reach) * ca.sumsqr(G)
+        return self._reach(n_particles) * ca.sumsqr(G)
 
     def force_vectors(self, u, n_steps, n_particles, dim):
         G = self._in_time(u, n_steps, n_particles, dim)
         return ca.reshape(G, dim, G.numel() // dim)
 
     def matrix(self, n_steps, n_particles, dim):
-        m = self._columns(n_particles)
         T = self._time_steps(n_steps)
         B = self._basis(n_steps)
         B = sps.identity(T, format="csr") if B is None else sps.csr_matrix(B)
-        if m is None:
+        if self.shared:
             P = sps.kron(np.ones((n_particles, 1)), sps.identity(dim))
         else:
             P = self._particle_matrix(n_particles, dim)
@@ -322,13 +325,12 @@ class SharedForce(_Factored):
     def __post_init__(self):
         _knots("SharedForce", self.n_knots, self.degree)
 
+    shared: ClassVar[bool] = True
+
     def _columns(self, n_particles):
-        return None
+        return 1
 
     def _particle_matrix(self, n_particles, dim):
-        return None
-
-    def _multiplicity(self):
         return None
 
 

@@ -1,0 +1,209 @@
+"""Shape keyframes: agents inside a 2-D region, the seed's "form a square, then a cross".
+
+A region is a union of convex polygons, each stored as half-planes n_e·y <= c_e.
+The penalty of a point is zero inside and a smooth squared distance outside; a
+union combines its polygons' penalties so that being inside any one of them is
+enough (see :class:`ShapeKeyframe`). In 3-D the region lies in a plane, its
+``frame``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+from numpy.typing import ArrayLike
+
+from . import _checks
+from .keyframes import Keyframe, particle_selection
+
+__all__ = ["ShapeKeyframe"]
+
+#: Below this (in m or m²) a polygon's area, an edge or a turn counts as degenerate.
+GEOMETRY_TOL = 1e-12
+#: ε of the union penalty P = Π p_k / (Σ_j Π_{k≠j} p_k + ε) [m²…]: keeps it finite where all p_k = 0.
+UNION_EPS = 1e-12
+#: Cells per side of the grid on which the region's mean and covariance are computed.
+REGION_GRID = 400
+
+
+def _convex_halfplanes(name, poly) -> np.ndarray:
+    """(E, 3) rows (n_x, n_y, c) of the outward unit normals and offsets of a convex polygon."""
+    P = _checks.array(name, poly)
+    if P.ndim != 2 or P.shape[1] != 2 or P.shape[0] < 3:
+        raise ValueError(f"{name} must be a (k, 2) array of k >= 3 vertices, got shape {P.shape}")
+    E = np.roll(P, -1, axis=0) - P
+    area2 = np.sum(P[:, 0] * np.roll(P[:, 1], -1) - np.roll(P[:, 0], -1) * P[:, 1])
+    if abs(area2) < GEOMETRY_TOL:
+        raise ValueError(f"{name} is degenerate (zero area)")
+    if area2 < 0:  # make it counter-clockwise
+        P = P[::-1]
+        E = np.roll(P, -1, axis=0) - P
+    cross = E[:, 0] * np.roll(E[:, 1], -1) - E[:, 1] * np.roll(E[:, 0], -1)
+    if np.any(cross < -GEOMETRY_TOL):
+        raise ValueError(f"{name} is not convex; give a non-convex region as a union (list) of "
+                         "convex polygons, e.g. a cross as two rectangles")
+    L = np.linalg.norm(E, axis=1)
+    if np.any(L < GEOMETRY_TOL):
+        raise ValueError(f"{name} has repeated vertices")
+    normals = np.stack([E[:, 1], -E[:, 0]], axis=1) / L[:, None]
+    offsets = np.sum(normals * P, axis=1)
+    return np.column_stack([normals, offsets])
+
+
+@dataclass(frozen=True)
+class ShapeKeyframe(Keyframe):
+    """Agents inside a 2-D region (a union of convex polygons) at ``step``.
+
+    For one convex polygon with outward unit normals n_e and offsets c_e, the
+    penalty of a point y is p(y) = Σ_e max(0, n_e·y − c_e)²: zero inside, the
+    squared distance outside along an edge (and at right-angled corners), C¹.
+    For a union of polygons the per-polygon penalties are combined like
+    parallel resistors, P = Π_k p_k / (Σ_j Π_{k≠j} p_k + ε) with ε = ``UNION_EPS``: zero
+    as soon as y is inside any polygon, ≈ min_k p_k outside, and C¹.
+    c_n = Σ_i P(y_i) sums over agents (the seed's "sum all distances of agents
+    outside the shape").
+
+    In 3-D the region lies in the plane through ``plane[0]`` spanned by the
+    (orthonormalised) axes ``plane[1]`` and ``plane[2]``; y_i are the in-plane
+    coordinates and the squared out-of-plane distance is added to P.
+
+    Being inside does not mean *forming* the shape: a flock may crowd into one
+    arm of a cross. With ``fill`` = f > 0 the agents' in-plane mean ȳ and
+    covariance Σ_y are also drawn to those of the region (μ_R, Σ_R of the
+    uniform distribution over it):
+
+        c_n += f · m · (‖ȳ − μ_R‖² + ‖Σ_y − Σ_R‖²_F / tr Σ_R)      [m²]
+
+    with m the number of agents; smooth, and zero for a flock spread like the
+    region. μ_R and Σ_R are parameters too (computed on a ``REGION_GRID``² grid).
+
+    Parameters
+    ----------
+    step : n.
+    polygon : (k, 2) vertices of one convex polygon, or a list of such arrays.
+    weight : w.
+    plane : 3-D only: (origin, axis_1, axis_2), each (3,); default the z = 0 plane.
+    particles : None (all) or 1-D integer indices of the agents to constrain.
+    fill : f >= 0, weight of the moment-matching term that spreads the agents
+        over the region (0, the default, is the seed's pure outside-distance term).
+    """
+
+    step: int
+    polygon: ArrayLike | None = None
+    weight: float = 1.0
+    plane: tuple | None = None
+    particles: ArrayLike | None = None
+    fill: float = 0.0
+    halfplanes: tuple = field(init=False, repr=False)
+    polygons: tuple = field(init=False, repr=False)
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.polygon is None:
+            raise ValueError("ShapeKeyframe.polygon is required: a (k, 2) array or a list of them")
+        polys = _as_polygon_list(self.polygon)
+        hp = tuple(_convex_halfplanes(f"ShapeKeyframe.polygon[{k}]", p) for k, p in enumerate(polys))
+        object.__setattr__(self, "halfplanes", hp)
+        object.__setattr__(self, "polygons", tuple(np.asarray(p, float) for p in polys))
+        _checks.real("ShapeKeyframe.fill", self.fill, nonnegative=True)
+        if self.plane is not None:
+            o, a1, a2 = (_checks.array("ShapeKeyframe.plane", p, (3,)) for p in self.plane)
+            e1 = a1 / np.linalg.norm(a1)
+            a2 = a2 - e1 * (e1 @ a2)
+            if np.linalg.norm(a2) < GEOMETRY_TOL:
+                raise ValueError("ShapeKeyframe.plane axes are parallel; give two independent axes")
+            object.__setattr__(self, "plane", (o, e1, a2 / np.linalg.norm(a2)))
+
+    def validate(self, model, n_steps):
+        super().validate(model, n_steps)
+        if model.dim not in (2, 3):
+            raise ValueError(f"ShapeKeyframe needs a 2-D or 3-D model, got dim = {model.dim}")
+        if model.dim == 2 and self.plane is not None:
+            raise ValueError("ShapeKeyframe.plane is for 3-D models only; leave it None in 2-D")
+        particle_selection("ShapeKeyframe", self.particles, model.n_particles)
+
+    def selection(self, model):
+        return particle_selection("ShapeKeyframe", self.particles, model.n_particles).tolist()
+
+    @property
+    def frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(origin, e_1, e_2), each (3,) [m]: the region's plane in 3-D (z = 0 unless ``plane`` is given)."""
+        if self.plane is None:
+            return np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
+        return self.plane
+
+    def region_moments(self) -> tuple[np.ndarray, np.ndarray]:
+        """(μ_R (2,), Σ_R (2, 2)): mean and covariance of the uniform distribution on the region."""
+        allv = np.vstack(self.polygons)
+        lo, hi = allv.min(0), allv.max(0)
+        g = (np.arange(REGION_GRID) + 0.5) / REGION_GRID
+        Y = np.stack(np.meshgrid(lo[0] + g * (hi[0] - lo[0]), lo[1] + g * (hi[1] - lo[1])), -1).reshape(-1, 2)
+        inside = np.zeros(len(Y), bool)
+        for h in self.halfplanes:
+            inside |= np.all(Y @ h[:, :2].T - h[:, 2] <= 0, axis=1)
+        Y = Y[inside]
+        return Y.mean(0), np.cov(Y.T, bias=True)
+
+    def target_vector(self, model):
+        parts = [h.ravel() for h in self.halfplanes]
+        if model.dim == 3:
+            parts += list(self.frame)
+        if self.fill > 0:
+            mu, cov = self.region_moments()
+            parts += [mu, cov.ravel()]
+        return np.concatenate(parts)
+
+    def cost(self, X, V, target, masses, sel):
+        Y = X[:, sel]
+        n_sel = len(sel)
+        mats, off = [], 0
+        for h in self.halfplanes:
+            mats.append(ca.reshape(target[off:off + h.size], 3, h.shape[0]).T)  # (E, 3)
+            off += h.size
+        if X.shape[0] == 3:
+            o, e1, e2 = target[off:off + 3], target[off + 3:off + 6], target[off + 6:off + 9]
+            R = Y - ca.repmat(o, 1, n_sel)
+            Y2 = ca.vertcat(ca.mtimes(e1.T, R), ca.mtimes(e2.T, R))
+            out_of_plane = ca.mtimes(ca.cross(e1, e2).T, R) ** 2
+            off += 9
+        else:
+            Y2, out_of_plane = Y, 0
+        p = []
+        for H in mats:
+            dist = ca.mtimes(H[:, :2], Y2) - ca.repmat(H[:, 2], 1, n_sel)  # (E, n_sel)
+            p.append(ca.sum1(ca.fmax(0, dist) ** 2))
+        c = ca.sum2(_union_penalty(p) + out_of_plane)
+        if self.fill > 0:
+            mu, cov = target[off:off + 2], ca.reshape(target[off + 2:off + 6], 2, 2)
+            mean = ca.sum2(Y2) / n_sel
+            D = Y2 - ca.repmat(mean, 1, n_sel)
+            cov_y = ca.mtimes(D, D.T) / n_sel
+            c = c + self.fill * n_sel * (ca.sumsqr(mean - mu) + ca.sumsqr(cov_y - cov) / ca.trace(cov))
+        return c
+
+
+def _as_polygon_list(polygon) -> list:
+    """A list of polygons from one polygon ((k, 2) vertices) or a list of them."""
+    first = polygon[0] if len(polygon) else None
+    if first is not None and np.ndim(first) == 1:
+        return [polygon]  # a single polygon given as a list of vertices
+    return list(polygon)
+
+
+def _union_penalty(p: list):
+    """P = Π_k p_k / (Σ_j Π_{k≠j} p_k + ε) of per-polygon penalties p_k (each MX (1, n)); p_0 if alone."""
+    if len(p) == 1:
+        return p[0]
+    num = p[0]
+    for pk in p[1:]:
+        num = num * pk
+    den = 0
+    for j in range(len(p)):
+        term = 1
+        for k, pk in enumerate(p):
+            if k != j:
+                term = term * pk
+        den = den + term
+    return num / (den + UNION_EPS)
