@@ -366,7 +366,7 @@ def machine() -> dict:
     import jaxlib
     import scipy
 
-    argv, _ = codegen._cache.find_compiler()
+    argv, _ = codegen.cache.find_compiler()
     cc = subprocess.run([*argv, "--version"], capture_output=True, text=True).stdout.splitlines()[0] if argv else "none"
     return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
             "python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,

@@ -1,6 +1,6 @@
 """Bounds on the controls: box bounds (both solvers) and the force limit ‖(C_n u)_i‖ <= F_max (IPOPT).
 
-The problems are the convex linear–quadratic ones of test_controls (free
+The problems are the convex linear–quadratic ones of the catalogue (free
 particles, linear drag), so each bounded optimum is unique and every solver
 must find it. Optimality is checked by the KKT conditions themselves:
 
@@ -17,7 +17,15 @@ import pytest
 import scipy.optimize
 
 import ocp
-from test_controls import DIM, MAPS, N, free_problem, quadratic_optimum
+import helpers
+from helpers import CONTROL_MAPS as MAPS
+from helpers import quadratic_optimum
+
+N, DIM = 12, 2
+
+
+def free_problem(controls, **kw):
+    return helpers.free_particles(DIM, n_steps=N, controls=controls, **kw)
 
 LBFGS = ocp.LBFGS(gtol=1e-12, ftol=1e-15, codegen=False)
 IPOPT = ocp.Ipopt(tol=1e-11, codegen=False)

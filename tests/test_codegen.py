@@ -107,7 +107,7 @@ def test_compiled_equals_interpreter(make):
     problem = make()
     compiled = problem.compile()
     assert compiled.compile_info.compiled
-    assert all(compiled.functions[k].class_name() == "External" for k in codegen_functions())
+    assert all(getattr(compiled.functions, k).class_name() == "External" for k in codegen_functions())
     assert_same_numbers(problem, compiled, random_u(problem))
     assert_same_numbers(problem, compiled, np.zeros(problem.u_shape))
 

@@ -11,44 +11,23 @@ import casadi as ca
 import numpy as np
 import pytest
 
+import helpers
 import models
 import ocp
-from conftest import central_difference
+from helpers import central_difference, quadratic_optimum
 from ocp.controls import bspline_basis
 
 N, DIM = 12, 2
 
-MAPS = {
-    "per_particle": ocp.PerParticleForces(),
-    "spline": ocp.SplineForces(5),
-    "spline_linear": ocp.SplineForces(4, degree=1),
-    "shared": ocp.SharedForce(),
-    "shared_spline": ocp.SharedForce(n_knots=4),
-    "subset": ocp.SubsetForces([0, 2]),
-    "subset_spline": ocp.SubsetForces([1], n_knots=4),
-}
+MAPS = helpers.CONTROL_MAPS
 SHAPES = {
     "per_particle": (N, 3, DIM), "spline": (5, 3, DIM), "spline_linear": (4, 3, DIM), "shared": (N, DIM),
     "shared_spline": (4, DIM), "subset": (N, 2, DIM), "subset_spline": (4, 1, DIM),
 }
 
 
-def free_problem(controls, rng=None, **kw):
-    rng = np.random.default_rng(7) if rng is None else rng
-    model = models.FreeParticles(3, DIM, mass=[1.0, 2.0, 0.5], gravity=(0.0, -9.81), drag=0.3)
-    x0, v0 = rng.normal(size=(3, DIM)), rng.normal(size=(3, DIM))
-    kfs = [ocp.StateKeyframe(6, x=rng.normal(size=(3, DIM)), weight=2.0),
-           ocp.StateKeyframe(N, x=rng.normal(size=(3, DIM)), v=np.zeros((3, DIM))),
-           ocp.CenterOfMassKeyframe(9, rng.normal(size=DIM))]
-    return ocp.KeyframeProblem(model, x0, v0, N, 0.1, kfs, alpha=1e-2, controls=controls, **kw)
-
-
-def quadratic_optimum(problem):
-    """u* = −H⁻¹ g of the quadratic φ (exact for linear dynamics and a linear map)."""
-    sym = problem.symbols
-    H, g = ca.hessian(sym["phi"], sym["u"])
-    H0, g0 = (np.asarray(a) for a in ca.Function("hg", [sym["u"], sym["p"]], [H, g])(0, problem.parameters))
-    return np.linalg.solve(H0, -g0.ravel())
+def free_problem(controls, **kw):
+    return helpers.free_particles(DIM, n_steps=N, controls=controls, **kw)
 
 
 # ---------------------------------------------------------------------------- the maps as matrices
@@ -118,8 +97,8 @@ def test_shared_force_is_the_same_on_every_particle(rng):
     for i in range(3):
         np.testing.assert_array_equal(F[:, i], u)
     problem = free_problem(cmap)
-    sym = problem.symbols
-    eff = ca.Function("e", [sym["u"]], [cmap.effort(sym["u"], N, 3, DIM)])
+    us = ca.MX.sym("u", problem.n_controls)
+    eff = ca.Function("e", [us], [cmap.effort(us, N, 3, DIM)])
     assert float(eff(u.ravel())) == pytest.approx(3 * np.sum(u**2))    # n_particles Σ‖f_n‖²
 
 

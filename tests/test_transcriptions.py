@@ -13,37 +13,23 @@ import numpy as np
 import pytest
 
 import models
+import helpers
 import ocp
 from ocp.transcription.multiple_shooting import expanded_step, transcribe
 
-METHODS = {
-    "lbfgs": ocp.LBFGS(gtol=1e-11, ftol=1e-15, max_iter=3000, codegen=False),
-    "ipopt": ocp.Ipopt(tol=1e-10, codegen=False),
-    "ipopt-ms": ocp.Ipopt(tol=1e-10, codegen=False, transcription="multiple_shooting"),
-}
+METHODS = {name: helpers.SOLVERS[name] for name in ("lbfgs", "ipopt", "ipopt-ms")}
 
 
 def free_problem():
-    rng = np.random.default_rng(3)
-    model = models.FreeParticles(4, 2, mass=[1.0, 2.0, 0.5, 1.5], gravity=(0.0, -9.81), drag=0.3)
-    kfs = [ocp.StateKeyframe(10, x=rng.normal(size=(4, 2))),
-           ocp.StateKeyframe(20, x=rng.normal(size=(4, 2)), v=np.zeros((4, 2)), weight=0.5)]
-    return ocp.KeyframeProblem(model, rng.normal(size=(4, 2)), rng.normal(size=(4, 2)), 20, 0.1, kfs, alpha=1e-2)
+    return helpers.free_particles(2, n_steps=20)
 
 
 def flock_problem():
-    flock = models.Flock(6, dim=2, seed=3)
-    x0, v0 = flock.initial_state(velocity=(0.3, 0.0))
-    kfs = [ocp.CenterOfMassKeyframe(15, (1.5, 1.0)),
-           ocp.CenterOfMassKeyframe(30, (3.0, -1.0), velocity=(0.0, 0.0))]
-    return ocp.KeyframeProblem(flock, x0, v0, 30, 0.1, kfs, alpha=1e-2)
+    return helpers.path_flock()
 
 
 def cloth_problem(integrator="symplectic_euler", n=3, n_steps=15):
-    cloth = models.Cloth.grid(n, n, integrator=integrator)
-    x0, v0 = cloth.initial_state()
-    target = x0 + [0.0, 0.2, 0.0]
-    return ocp.KeyframeProblem(cloth, x0, v0, n_steps, 0.01, [ocp.StateKeyframe(n_steps, x=target)], alpha=1e-4)
+    return helpers.cloth(n, n_steps, integrator)
 
 
 PROBLEMS = {"free": free_problem, "flock": flock_problem, "cloth": cloth_problem}

@@ -11,8 +11,8 @@ CasADi version, the generated source, the compiler (resolved path and its
 ``--version`` output), all its flags and the host CPU (machine, model name and
 feature flags, which ``-march=native`` depends on).
 
-Writes are atomic: every file is written under a temporary name in the same
-folder and moved into place with :func:`os.replace`, so two processes building
+Writes are atomic (:mod:`ocp._files`): every file is written under a temporary
+name in the same folder and moved into place, so two processes building
 the same entry at once both succeed and a reader never sees half a file. A
 library is loaded only if the SHA-256 of its bytes matches its sidecar, so a
 truncated, overwritten or foreign ``.so`` is rebuilt instead of loaded.
@@ -34,14 +34,17 @@ import shlex
 import shutil
 import subprocess
 import tempfile
+import time
 import warnings
 from pathlib import Path
 
 import casadi as ca
 
+from .._files import atomic_path, write_bytes
 from ..errors import CodegenWarning, CompileError
 
-__all__ = ["CACHE_ENV", "CodegenWarning", "CompileError", "default_cache_dir", "find_compiler"]
+__all__ = ["CACHE_ENV", "FORMAT", "Entry", "compiler_identity", "cpu_identity", "default_cache_dir", "find_compiler",
+           "make_key", "sha256_file", "usable_dir"]
 
 CACHE_ENV = "OCP_CACHE_DIR"
 FORMAT = 1  # bump when the layout or the sidecar changes
@@ -59,7 +62,7 @@ def default_cache_dir() -> Path:
     return base / "keyframe-ocp" / "codegen"
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _private_dir() -> Path:
     """A per-process temporary folder, removed at exit (used when the cache is unusable)."""
     path = Path(tempfile.mkdtemp(prefix="keyframe-ocp-codegen-"))
@@ -144,6 +147,7 @@ def cpu_identity() -> str:
 
 
 def make_key(source: str, compiler_id: str, flags: tuple[str, ...], cpu: str) -> str:
+    """The cache key: 32 hex digits of a SHA-256 over the format, CasADi, compiler, flags, CPU and source."""
     h = hashlib.sha256()
     for part in (f"format={FORMAT}", f"casadi={ca.__version__}", f"compiler={compiler_id}",
                  f"flags={shlex.join(flags)}", f"cpu={cpu}"):
@@ -154,21 +158,12 @@ def make_key(source: str, compiler_id: str, flags: tuple[str, ...], cpu: str) ->
 
 # ---------------------------------------------------------------------------- entries
 def sha256_file(path: Path) -> str:
+    """SHA-256 (hex) of a file's bytes."""
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
-
-
-def atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    try:
-        tmp.write_bytes(data)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 class Entry:
@@ -197,29 +192,22 @@ class Entry:
         relative file names, so the library's bytes do not depend on where the
         folder is or which process built it.
         """
-        import time
-
-        atomic_write(self.source, source.encode())
-        tmp = self.folder / f".{self.library.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
-        cmd = [*argv, *flags, self.source.name, "-o", tmp.name, "-lm"]
-        t0 = time.perf_counter()
-        try:
+        write_bytes(self.source, source.encode())
+        with atomic_path(self.library) as tmp:
+            cmd = [*argv, *flags, self.source.name, "-o", tmp.name, "-lm"]
+            t0 = time.perf_counter()
             try:
                 run = subprocess.run(cmd, cwd=self.folder, capture_output=True, text=True)
             except OSError as exc:
                 raise CompileError(f"could not run the C compiler {argv[0]!r}: {exc}") from None
             elapsed = time.perf_counter() - t0
-            if run.returncode != 0 or not tmp.exists():
+            if run.returncode != 0 or not tmp.exists() or tmp.stat().st_size == 0:
                 tail = "\n".join((run.stderr or run.stdout).strip().splitlines()[-20:])
                 raise CompileError(f"compiling the generated C failed (exit code {run.returncode}).\n"
                                    f"command (in {self.folder}): {shlex.join(cmd)}\n{tail}\n"
                                    "Check the compiler and flags, or pass codegen=False.")
             digest = sha256_file(tmp)
-            os.replace(tmp, self.library)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
         record = dict(meta, format=FORMAT, key=self.key, library_sha256=digest,
                       command=shlex.join(cmd), time_compile=elapsed)
-        atomic_write(self.sidecar, (json.dumps(record, indent=1) + "\n").encode())
+        write_bytes(self.sidecar, (json.dumps(record, indent=1) + "\n").encode())
         return elapsed

@@ -1,0 +1,197 @@
+"""The test catalogue: problems with known answers, the solvers to run on them, and numeric helpers.
+
+Every suite builds its problems here instead of keeping its own copy, so a
+problem means the same thing in every test. Each factory returns a fresh
+:class:`ocp.KeyframeProblem`; the ones with a closed-form optimum return it too.
+
+Problems
+--------
+free_particles : linear dynamics (free particles with gravity and drag), every keyframe kind
+    that applies to them; φ is quadratic in u for every linear control map.
+lq : the linear–quadratic problem with its closed-form optimum u*, φ*.
+shape_flock : a small flock with shape, centre-of-mass and velocity keyframes (2-D or 3-D).
+path_flock : a flock steered through two centre-of-mass keyframes.
+cloth : a 3×3 cloth pulled sideways (either integrator).
+log_spring : one particle whose force is NaN beyond x = −1 (NaN inside a line search).
+slow_flock : a nonconvex problem that takes many seconds (time limits, determinism).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+import models
+import ocp
+
+#: Step of the central differences: the error is O(h²) in the derivative plus O(ε/h) round-off,
+#: about 1e-9 relative for φ ~ 1, well inside the 1e-6 the tests allow.
+FD_STEP = 1e-6
+
+#: Solvers with tight tolerances, in the VM (codegen=False) so that tests never wait for a compiler.
+SOLVERS = {
+    "lbfgs": ocp.LBFGS(gtol=1e-11, ftol=1e-15, max_iter=3000, codegen=False),
+    "lbfgs-scipy": ocp.LBFGS(method="scipy", gtol=1e-11, ftol=1e-15, max_iter=3000, codegen=False),
+    "ipopt": ocp.Ipopt(tol=1e-10, codegen=False),
+    "ipopt-ms": ocp.Ipopt(tol=1e-10, codegen=False, transcription="multiple_shooting"),
+}
+
+
+def central_difference(fun, u, h=FD_STEP):
+    """Central finite-difference gradient of a scalar function, (f(u+h e_i) − f(u−h e_i)) / 2h."""
+    g = np.zeros_like(u)
+    for i in range(u.size):
+        e = np.zeros_like(u)
+        e[i] = h
+        g[i] = (fun(u + e) - fun(u - e)) / (2 * h)
+    return g
+
+
+def quadratic_optimum(problem):
+    """u* = −H⁻¹ g of a quadratic φ at u = 0 (exact for linear dynamics and a linear control map)."""
+    u, p = ca.MX.sym("u", problem.n_controls), ca.MX.sym("p", problem.layout.size)
+    phi = problem.graph.objective(u, p)
+    H, g = ca.hessian(phi, u)
+    H0, g0 = (np.asarray(a) for a in ca.Function("hg", [u, p], [H, g])(0, problem.parameters))
+    return np.linalg.solve(H0, -g0.ravel())
+
+
+#: Every kind of control map C, for a 12-step horizon (splines need at most 12 knots).
+CONTROL_MAPS = {
+    "per_particle": ocp.PerParticleForces(),
+    "spline": ocp.SplineForces(5),
+    "spline_linear": ocp.SplineForces(4, degree=1),
+    "shared": ocp.SharedForce(),
+    "shared_spline": ocp.SharedForce(n_knots=4),
+    "subset": ocp.SubsetForces([0, 2]),
+    "subset_spline": ocp.SubsetForces([1], n_knots=4),
+}
+
+
+# ---------------------------------------------------------------------------- linear problems
+def free_particles(dim=2, *, n_steps=12, controls=None, seed=7, alpha=1e-2, **kw):
+    """3 free particles (masses 1, 2, 0.5 kg; gravity; drag 0.3) and four keyframes.
+
+    A position keyframe at N/2 (weight 2), velocities of particles 0 and 2 and the
+    centre of mass at 3N/4, positions and zero velocities at N. ``kw`` goes to
+    :class:`ocp.KeyframeProblem` (u_bounds, force_limit, base, …).
+    """
+    rng = np.random.default_rng(seed)
+    model = models.FreeParticles(3, dim, mass=[1.0, 2.0, 0.5], gravity=-9.81 * np.eye(dim)[-1], drag=0.3)
+    x0, v0 = rng.normal(size=(3, dim)), rng.normal(size=(3, dim))
+    mid, late = n_steps // 2, (3 * n_steps) // 4
+    kfs = [ocp.StateKeyframe(mid, x=rng.normal(size=(3, dim)), weight=2.0),
+           ocp.StateKeyframe(late, v=rng.normal(size=(2, dim)), particles=[0, 2], weight=0.5),
+           ocp.CenterOfMassKeyframe(late, rng.normal(size=dim), weight=1.5),
+           ocp.StateKeyframe(n_steps, x=rng.normal(size=(3, dim)), v=np.zeros((3, dim)))]
+    return ocp.KeyframeProblem(model, x0, v0, n_steps, 0.1, kfs, alpha=alpha, controls=controls, **kw)
+
+
+LQ_STEPS, LQ_DT, LQ_ALPHA = 12, 0.1, 1e-2
+
+
+def _lq_closed_form(masses, x0, v0, keyframes):
+    """u*, φ* of the LQ problem from the explicit solution of free motion (no rollout involved).
+
+    x_{i,k} = x_{i,0} + k·dt·v_{i,0} + Σ_{n<k} dt²(k − n)/m_i · u_{n,i},   v_{i,k} = v_{i,0} + Σ_{n<k} dt/m_i · u_{n,i}
+    """
+    N, dt = LQ_STEPS, LQ_DT
+    n, d = x0.shape
+    rows, rhs, weights = [], [], []
+    for kf in keyframes:
+        k = kf.step
+        for part in ("x", "v"):
+            target = getattr(kf, part)
+            if target is None:
+                continue
+            sel = np.arange(n) if kf.particles is None else np.asarray(kf.particles)
+            for a, i in enumerate(sel):
+                for c in range(d):
+                    row = np.zeros((N, n, d))
+                    for step in range(k):
+                        row[step, i, c] = (dt**2 * (k - step) if part == "x" else dt) / masses[i]
+                    free = x0[i, c] + k * dt * v0[i, c] if part == "x" else v0[i, c]
+                    rows.append(row.ravel())
+                    rhs.append(free - target[a, c])
+                    weights.append(kf.weight**2)
+    A, b, W2 = np.array(rows), np.array(rhs), np.diag(weights)
+    H = A.T @ W2 @ A + LQ_ALPHA * np.eye(A.shape[1])
+    u = np.linalg.solve(H, -A.T @ W2 @ b)
+    phi = 0.5 * np.sum(np.array(weights) * (A @ u + b) ** 2) + 0.5 * LQ_ALPHA * u @ u
+    return u.reshape(N, n, d), phi
+
+
+def lq():
+    """(problem, u*, φ*): two free particles without gravity or drag, φ* and u* in closed form."""
+    rng = np.random.default_rng(7)
+    masses = np.array([1.0, 2.5])
+    model = models.FreeParticles(2, 2, mass=masses)
+    x0, v0 = rng.normal(size=(2, 2)), rng.normal(size=(2, 2))
+    kfs = [ocp.StateKeyframe(5, x=rng.normal(size=(2, 2)), weight=3.0),
+           ocp.StateKeyframe(LQ_STEPS, x=rng.normal(size=(1, 2)), v=np.zeros((1, 2)), particles=[1], weight=2.0)]
+    problem = ocp.KeyframeProblem(model, x0, v0, LQ_STEPS, LQ_DT, kfs, alpha=LQ_ALPHA)
+    u_star, phi_star = _lq_closed_form(masses, x0, v0, kfs)
+    return problem, u_star, phi_star
+
+
+# ---------------------------------------------------------------------------- flocks and cloth
+def shape_flock(dim=2, n=5):
+    """5 agents: a square at step 5, a cross at 8, centre of mass and two velocities at 10."""
+    flock = models.Flock(n, dim=dim, seed=3, separation_radius=1.0, alignment_radius=1.5)
+    x0, v0 = flock.initial_state(spacing=0.4, velocity=np.ones(dim) * 0.3)
+    square = np.array([[1.0, 1.0], [2.0, 1.0], [2.0, 2.0], [1.0, 2.0]])
+    cross = [np.array([[0, 0.4], [3, 0.4], [3, 0.6], [0, 0.6]]), np.array([[1.4, -1], [1.6, -1], [1.6, 2], [1.4, 2]])]
+    kfs = [ocp.ShapeKeyframe(5, square, weight=2.0),
+           ocp.ShapeKeyframe(8, cross),
+           ocp.CenterOfMassKeyframe(10, np.ones(dim)),
+           ocp.StateKeyframe(10, v=np.zeros((2, dim)), particles=[1, 3])]
+    return ocp.KeyframeProblem(flock, x0, v0, 10, 0.1, kfs, alpha=1e-3)
+
+
+def path_flock(n=6, n_steps=30):
+    """6 agents through two centre-of-mass keyframes, at rest at the second."""
+    flock = models.Flock(n, dim=2, seed=3)
+    x0, v0 = flock.initial_state(velocity=(0.3, 0.0))
+    kfs = [ocp.CenterOfMassKeyframe(n_steps // 2, (1.5, 1.0)),
+           ocp.CenterOfMassKeyframe(n_steps, (3.0, -1.0), velocity=(0.0, 0.0))]
+    return ocp.KeyframeProblem(flock, x0, v0, n_steps, 0.1, kfs, alpha=1e-2)
+
+
+def cloth(n=3, n_steps=15, integrator="symplectic_euler", **params):
+    """An n×n benchmark cloth pulled 0.2 m sideways at the last step."""
+    model = models.Cloth.grid(n, n, integrator=integrator, **params)
+    x0, v0 = model.initial_state()
+    target = x0 + [0.0, 0.2, 0.0]
+    return ocp.KeyframeProblem(model, x0, v0, n_steps, 0.01, [ocp.StateKeyframe(n_steps, x=target)], alpha=1e-4)
+
+
+# ---------------------------------------------------------------------------- hard problems
+class LogSpring:
+    """A one-particle model whose force −k·log(1 + x) is NaN for x < −1.
+
+    Meets the model protocol. Large controls push the particle past x = −1, so
+    a line search that overshoots meets NaN: the case "NaN inside a line search".
+    """
+
+    n_particles, dim, n_state = 1, 1, 2
+    masses = np.ones(1)
+
+    def step_function(self, dt):
+        q, u = ca.MX.sym("q", 2), ca.MX.sym("u", 1)
+        v = q[1] + dt * (-3.0 * ca.log(1 + q[0]) + u)
+        return ca.Function("f", [q, u], [ca.vertcat(q[0] + dt * v, v)], ["q", "u"], ["q_next"])
+
+
+def log_spring(target=-0.9):
+    """Drive the LogSpring particle to ``target`` (near the NaN wall at −1)."""
+    return ocp.KeyframeProblem(LogSpring(), [[0.0]], [[0.0]], 20, 0.1,
+                               [ocp.StateKeyframe(20, x=[[target]], weight=10.0)], alpha=1e-6)
+
+
+def slow_flock():
+    """A problem that takes many seconds to converge (space wander makes it nonconvex)."""
+    flock = models.Flock(30, seed=4, wander="space")
+    x0, v0 = flock.initial_state()
+    square = np.array([[3.0, 3.0], [6.0, 3.0], [6.0, 6.0], [3.0, 6.0]])
+    return ocp.KeyframeProblem(flock, x0, v0, 80, 0.1, [ocp.CenterOfMassKeyframe(40, [2.0, 4.0]),
+                                                        ocp.ShapeKeyframe(80, square, fill=0.5)])
