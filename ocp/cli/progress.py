@@ -1,9 +1,13 @@
-"""Live progress of a solve: one line per iteration, and periodic saves.
+"""Live progress of a solve on the command line: one line per iteration, and periodic saves.
 
 :class:`Progress` is a solver ``callback`` (it receives an :class:`ocp.Iterate`
-per iteration). Each line shows the iteration, the objective φ, the gradient's
+per iteration), built on :class:`ocp.solvers.progress.ProgressPrinter` with
+its own columns. Each line shows the iteration, the objective φ, the gradient's
 largest entry ‖dφ/du‖∞ (IPOPT does not report it: "-"), the largest keyframe
-error [m], the mean time per evaluation of φ (and dφ/du) and the elapsed time.
+error [m], the mean time per evaluation of φ (and dφ/du) and the elapsed time::
+
+    [lbfgs]  iter     objective  |grad|inf    kf error    s/eval   elapsed
+    [lbfgs]  0/40  6.996953e+02   2.00e+00   7.996e+00  2.49e-04      0.0s
 
 The keyframe error needs one extra forward simulation. It is computed only
 while that extra work stays below ``error_budget`` (10 %) of the elapsed time,
@@ -19,20 +23,23 @@ from __future__ import annotations
 import math
 import sys
 import time
-from typing import Callable, TextIO
+from collections.abc import Callable
+from typing import TextIO
 
 import numpy as np
+
+from ..solvers.progress import Column, ProgressPrinter
 
 __all__ = ["Progress"]
 
 
-class Progress:
+class Progress(ProgressPrinter):
     """Solver callback printing a line per iteration and saving the best iterate periodically.
 
     Parameters
     ----------
     problem : the :class:`ocp.KeyframeProblem` being solved (for keyframe errors).
-    label : prefix of each line (e.g. the solver name).
+    label : shown as "[label] " at the start of every line (e.g. the solver name).
     quiet : print nothing (saving still happens).
     stream : where lines go (default ``sys.stderr``).
     max_iter : shown as "iteration/max_iter" when given.
@@ -52,9 +59,7 @@ class Progress:
                  max_iter: int | None = None, save_every: float | None = None,
                  on_save: Callable | None = None, error_budget: float = 0.1):
         self.problem = problem
-        self.label = label
         self.quiet = quiet
-        self.stream = stream
         self.max_iter = max_iter
         self.save_every = save_every
         self.on_save = on_save
@@ -70,6 +75,8 @@ class Progress:
         self._t0 = time.perf_counter()
         self._last_save = self._t0
         self._header = False
+        super().__init__(label, sys.stderr if stream is None else stream, columns=self._columns(),
+                         separator="  ")
 
     # ------------------------------------------------------------------ callback
     def __call__(self, it) -> None:
@@ -78,7 +85,10 @@ class Progress:
         if it.u is not None and np.isfinite(it.objective) and it.objective < self.best_objective:
             self.best_objective, self.best_u = float(it.objective), np.array(it.u, float)
         if not self.quiet:
-            self._print(it)
+            if not self._header:
+                self._header = True
+                self.write(self.header())
+            self.write(self.line(it))
         now = time.perf_counter()
         if self.save_every is not None and self.on_save is not None and self.best_u is not None \
                 and now - self._last_save >= self.save_every:
@@ -87,16 +97,9 @@ class Progress:
                 self.on_save(self)
                 self.n_saves += 1
             except Exception as exc:  # a failed save must not end the solve
-                self._write(f"{self._prefix()}warning: periodic save failed: {exc}")
+                self.write(f"{self.prefix(False)}warning: periodic save failed: {exc}")
 
-    # ------------------------------------------------------------------ printing
-    def _prefix(self) -> str:
-        return f"[{self.label}] " if self.label else ""
-
-    def _write(self, line: str) -> None:
-        stream = self.stream if self.stream is not None else sys.stderr
-        print(line, file=stream, flush=True)
-
+    # ------------------------------------------------------------------ keyframe errors
     def keyframe_error(self, it) -> tuple[float, bool]:
         """(largest keyframe error [m], fresh?) for this iterate, within the time budget."""
         elapsed = time.perf_counter() - self._t0
@@ -112,16 +115,24 @@ class Progress:
         self.last_error = float(np.max(errors)) if errors.size else math.nan
         return self.last_error, True
 
-    def _print(self, it) -> None:
-        p = self._prefix()
-        width = max(len(str(self.max_iter)) * 2 + 1 if self.max_iter else 5, 4)
-        if not self._header:
-            self._header = True
-            self._write(f"{p}{'iter':>{width}}  {'objective':>12}  {'|grad|inf':>9}  {'kf error':>10}  "
-                        f"{'s/eval':>8}  {'elapsed':>8}")
+    # ------------------------------------------------------------------ lines
+    def prefix(self, header: bool) -> str:
+        """The start of the header and of every line: "[label] ", or nothing without a label."""
+        return f"[{self.label}] " if self.label else ""
+
+    def _columns(self) -> tuple[Column, ...]:
+        width = max(len(str(self.max_iter)) * 2 + 1 if self.max_iter else 5, 4)  # fits "max_iter/max_iter"
+        return (Column("iter", width, self._count),
+                Column("objective", 12, lambda it: f"{it.objective:12.6e}"),
+                Column("|grad|inf", 9, lambda it: f"{it.grad_norm:9.2e}" if np.isfinite(it.grad_norm)
+                       else f"{'-':>9}"),
+                Column("kf error", 10, self._error_cell),
+                Column("s/eval", 8, lambda it: f"{it.time_per_evaluation:8.2e}"),
+                Column("elapsed", 8, lambda it: f"{it.time:7.1f}s"))
+
+    def _count(self, it) -> str:
+        return f"{it.iteration}/{self.max_iter}" if self.max_iter else f"{it.iteration}"
+
+    def _error_cell(self, it) -> str:
         err, fresh = self.keyframe_error(it)
-        count = f"{it.iteration}/{self.max_iter}" if self.max_iter else f"{it.iteration}"
-        grad = f"{it.grad_norm:9.2e}" if np.isfinite(it.grad_norm) else f"{'-':>9}"
-        kf = f"{'~' if not fresh else '':>1}{err:9.3e}" if np.isfinite(err) else f"{'-':>10}"
-        self._write(f"{p}{count:>{width}}  {it.objective:12.6e}  {grad}  {kf}  "
-                    f"{it.time_per_evaluation:8.2e}  {it.time:7.1f}s")
+        return f"{'~' if not fresh else '':>1}{err:9.3e}" if np.isfinite(err) else f"{'-':>10}"

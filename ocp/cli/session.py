@@ -1,0 +1,166 @@
+"""One solve run from the command line: live progress, periodic saves, Ctrl-C and the saved result.
+
+Ctrl-C during a solve only sets a flag (:func:`interrupts`): a KeyboardInterrupt
+raised wherever the signal lands can fall inside a CasADi call, which swallows it
+and goes on. The per-iteration callback, plain Python, raises it instead; every
+solver turns that into status INTERRUPTED with the best iterate, which is then
+saved. A second Ctrl-C raises at once. While a result is being written, Ctrl-C
+waits until the file is complete.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import signal
+import sys
+from pathlib import Path
+
+from ..results import Result, save_result
+from ..solve import solve
+from .progress import Progress
+
+__all__ = ["SolveSession", "interrupts", "provenance", "say", "warn"]
+
+
+def say(*parts, file=None) -> None:
+    """Print a line to stdout (or ``file``) at once."""
+    print(*parts, file=file or sys.stdout, flush=True)
+
+
+def warn(message: str) -> None:
+    """Print ``keyframe: message`` to stderr."""
+    print(f"keyframe: {message}", file=sys.stderr, flush=True)
+
+
+def provenance(scenario) -> dict:
+    """The keywords of :meth:`ocp.Result.from_solution` and ``from_controls`` that come from a scenario.
+
+    metadata : ``scenario.record()`` (its TOML text, name, smoke setting and frame settings).
+    faces : (n_faces, 3) triangles of a mesh model, else None.
+    """
+    return {"metadata": scenario.record(), "faces": scenario.faces}
+
+
+@contextlib.contextmanager
+def interrupts(*, hold: bool = False):
+    """Record Ctrl-C (SIGINT) inside the block instead of raising KeyboardInterrupt where it lands.
+
+    Yields the list of signals seen so far (empty: none); the previous handler is
+    restored on leaving.
+
+    hold=False (a solve): the first Ctrl-C is only recorded, for the solver's
+        callback to act on; a second raises KeyboardInterrupt at once.
+    hold=True (a result being written): every Ctrl-C is recorded and announced,
+        and KeyboardInterrupt is raised once the block has finished.
+
+    Outside the main thread signals cannot be caught, and the block runs unguarded.
+    """
+    seen: list[int] = []
+
+    def handler(signum, frame):
+        seen.append(signum)
+        if hold:
+            warn("saving the result; please wait")
+        elif len(seen) > 1:
+            raise KeyboardInterrupt
+
+    try:
+        previous = signal.signal(signal.SIGINT, handler)
+    except ValueError:  # not the main thread
+        yield seen
+        return
+    try:
+        yield seen
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if hold and seen:
+        raise KeyboardInterrupt
+
+
+class SolveSession:
+    """Solve a scenario with one solver, printing progress and saving the result as it goes.
+
+    Parameters
+    ----------
+    scenario : the :class:`ocp.Scenario`. When the solver uses code generation its
+        problem is compiled first (cached on disk), so that progress lines and periodic
+        saves, which simulate the best iterate, run as fast as the solver's evaluations.
+    solver_name : a name in :data:`ocp.solvers.SOLVERS`.
+    result_path : the result file (.npz, with its .json beside it), saved every
+        ``save_every`` seconds with status RUNNING and once more at the end.
+    max_iter, time_limit : override the scenario's solver options (None: keep them).
+    quiet : no progress lines.
+    save_every : seconds between periodic saves; None or ≤ 0 for never.
+    previous : the result this solve continues (``keyframe resume``); its history,
+        counts and sessions are prepended.
+    label : prefix of the progress lines (default the solver name).
+    """
+
+    def __init__(self, scenario, solver_name: str, result_path, *, max_iter: int | None = None,
+                 time_limit: float | None = None, quiet: bool = False, save_every: float | None = None,
+                 previous: Result | None = None, label: str | None = None):
+        self.solver_name = solver_name
+        self.result_path = Path(result_path)
+        self.previous = previous
+        self.quiet = quiet
+        self.solver = scenario.solver(solver_name, max_iter=max_iter, time_limit=time_limit,
+                                      callback=self._on_iterate)
+        # A registered solver need not declare these (see ocp.solvers.AbstractSolver).
+        if getattr(self.solver, "codegen", False):
+            scenario = scenario.with_problem(scenario.problem.compile())
+        self.scenario = scenario
+        self.progress = Progress(scenario.problem, label=solver_name if label is None else label, quiet=quiet,
+                                 max_iter=getattr(self.solver, "max_iter", None),
+                                 save_every=save_every if save_every and save_every > 0 else None,
+                                 on_save=self._save_running)
+        self._stop: list[int] = []  # the Ctrl-C presses seen during the solve
+
+    def run(self, u0=None) -> tuple[Result, bool]:
+        """Solve from the flat controls u0 (default zeros); save and return (result, interrupted)."""
+        problem = self.scenario.problem
+        if not self.quiet:
+            say(f"{self.scenario.name}: solving {problem!r} with {self.solver_name} "
+                f"(Ctrl-C stops and saves the best iterate)", file=sys.stderr)
+        try:
+            with interrupts() as self._stop:
+                solution = solve(problem, self.solver, u0=u0)
+        except KeyboardInterrupt:
+            # Interrupted outside the solver's own handling (e.g. while it finished up).
+            if self.progress.best_u is None:
+                raise
+            with interrupts(hold=True):
+                result = self._best_so_far("INTERRUPTED")
+                save_result(result, self.result_path)
+            return result, True
+        with interrupts(hold=True):
+            result = Result.from_solution(solution, dt=problem.dt, previous=self.previous,
+                                          **provenance(self.scenario))
+            if self._stop and result.status != "INTERRUPTED":
+                result = _interrupted(result)
+            save_result(result, self.result_path)
+        return result, bool(self._stop) or result.status == "INTERRUPTED"
+
+    def _on_iterate(self, iterate) -> None:
+        """The solver's callback: a progress line, maybe a periodic save, and the stop on Ctrl-C."""
+        self.progress(iterate)
+        if self._stop:
+            raise KeyboardInterrupt
+
+    def _best_so_far(self, status: str, wall_time: float = 0.0) -> Result:
+        progress = self.progress
+        return Result.from_controls(self.scenario.problem, progress.best_u, status=status, solver=self.solver_name,
+                                    history=progress.history, history_time=progress.history_time,
+                                    iterations=max(len(progress.history) - 1, 0), wall_time=wall_time,
+                                    previous=self.previous, **provenance(self.scenario))
+
+    def _save_running(self, progress: Progress) -> None:
+        wall_time = progress.history_time[-1] if progress.history_time else 0.0
+        save_result(self._best_so_far("RUNNING", wall_time), self.result_path)
+
+
+def _interrupted(result: Result) -> Result:
+    """``result`` marked INTERRUPTED; the status the solver reported is kept in ``stats["solver_status"]``."""
+    sessions = result.sessions[:-1] + (dict(result.sessions[-1], status="INTERRUPTED"),)
+    return dataclasses.replace(result, status="INTERRUPTED", sessions=sessions,
+                               stats=dict(result.stats, solver_status=result.status))
