@@ -37,9 +37,9 @@ SCENARIO = Path(__file__).parent / "scenarios" / "cloth_ring.toml"
 def draw_cloth(ax, x, cloth, obstacles, title, limits):
     for ob in obstacles:
         if isinstance(ob, models.Ground):
-            ob.draw(ax, color="0.85", alpha=0.3, extent=0.45, center=(0.17, 0.0))
+            ax.plot_surface(*ob.surface(extent=0.45, center=(0.17, 0.0)), color="0.85", alpha=0.3, linewidth=0)
         else:
-            ob.draw(ax, color="tab:orange", alpha=0.3)
+            ax.plot_surface(*ob.surface(), color="tab:orange", alpha=0.3, linewidth=0)
     ax.plot_trisurf(x[:, 0], x[:, 1], x[:, 2], triangles=cloth.faces, color="tab:blue", alpha=0.8,
                     edgecolor="none")
     (x_lo, x_hi), (y_lo, y_hi), (z_lo, z_hi) = limits

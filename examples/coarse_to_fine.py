@@ -95,7 +95,7 @@ def picture(coarse_sol, warm, cold, t_before_fine, fine, path: Path) -> Path:
     ring = fine.model.obstacles[0]
     for k, (label, sol) in enumerate((("warm start", warm), ("cold start", cold))):
         a3 = fig.add_subplot(1, 3, k + 2, projection="3d")
-        ring.draw(a3, color="tab:orange", alpha=0.45)
+        a3.plot_surface(*ring.surface(), color="tab:orange", alpha=0.45, linewidth=0)
         for step, alpha in ((0, 0.25), (fine.keyframes[0].step, 0.4), (fine.n_steps, 0.9)):
             x = sol.x[step]
             a3.plot_trisurf(x[:, 0], x[:, 1], x[:, 2], triangles=fine.model.faces, color="tab:blue",

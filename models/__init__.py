@@ -8,7 +8,7 @@ from .cloth import Cloth
 from .flock import Flock
 from .free_particles import FreeParticles
 from .integrators import linearized_implicit_euler, symplectic_euler
-from .kernels import lift_pairs, safe_norm, smooth_bump
+from .kernels import lift_pairs, safe_norm, smooth_bump, smooth_ramp
 from .obstacles import Ground, Obstacle, Plane, Sphere, Torus
 from .protocol import ParticleModel, pack_state, unpack_state
 
@@ -27,6 +27,7 @@ __all__ = [
     "pack_state",
     "safe_norm",
     "smooth_bump",
+    "smooth_ramp",
     "symplectic_euler",
     "unpack_state",
 ]

@@ -1,19 +1,39 @@
-"""Input checks shared by the model constructors (errors name field and fix)."""
+"""Input checks at the boundary of the library: the one validation module of ``models`` and ``ocp``.
+
+Every check returns the cleaned value or raises an error that names the field
+and says what is wrong: ``TypeError`` for a wrong type, ``ValueError`` for a
+wrong value. :mod:`ocp` re-exports these (``ocp._checks``); ``models`` must not
+import from ``ocp``, so they live here.
+"""
 
 from __future__ import annotations
 
+import difflib
+
 import numpy as np
 
+__all__ = ["array", "float_array", "indices", "integer", "is_int", "real", "suggest", "vector"]
 
-def positive_int(name: str, value, minimum: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+
+def is_int(value) -> bool:
+    """True for Python and NumPy integers, False for bools."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
+def integer(name: str, value, minimum: int | None = None, maximum: int | None = None) -> int:
+    """``value`` as an int, optionally within minimum..maximum (bools are refused)."""
+    if not is_int(value):
         raise TypeError(f"{name} must be an integer, got {type(value).__name__} {value!r}")
-    if value < minimum:
+    value = int(value)
+    if minimum is not None and value < minimum:
         raise ValueError(f"{name} must be >= {minimum}, got {value}")
-    return int(value)
+    if maximum is not None and value > maximum:
+        raise ValueError(f"{name} must be <= {maximum}, got {value}")
+    return value
 
 
-def finite_float(name: str, value, *, positive: bool = False, nonnegative: bool = False) -> float:
+def real(name: str, value, *, positive: bool = False, nonnegative: bool = False) -> float:
+    """``value`` as a finite float, optionally > 0 (``positive``) or >= 0 (``nonnegative``)."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}")
     value = float(value)
@@ -26,8 +46,25 @@ def finite_float(name: str, value, *, positive: bool = False, nonnegative: bool 
     return value
 
 
+def array(name: str, value, shape: tuple | None = None) -> np.ndarray:
+    """A float64 copy of ``value`` with finite entries, of exactly ``shape`` if given."""
+    if value is None:
+        raise ValueError(f"{name} is required")
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a numeric array, got {type(value).__name__}") from None
+    if shape is not None and arr.shape != tuple(shape):
+        raise ValueError(f"{name} must have shape {tuple(shape)}, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        raise ValueError(f"{name} contains NaN or inf (first at index {tuple(int(i) for i in bad)}); "
+                         "give finite values")
+    return arr
+
+
 def float_array(name: str, value, shape: tuple, *, positive: bool = False) -> np.ndarray:
-    """Broadcast ``value`` to ``shape`` as float64, rejecting NaN/inf (and <= 0 if positive)."""
+    """``value`` broadcast to ``shape`` as a float64 copy, finite (and > 0 everywhere if ``positive``)."""
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -44,17 +81,60 @@ def float_array(name: str, value, shape: tuple, *, positive: bool = False) -> np
 
 
 def vector(name: str, value, dim: int) -> np.ndarray:
+    """A finite float vector of shape (dim,) (a scalar broadcasts)."""
     return float_array(name, value, (dim,))
 
 
-def indices(name: str, value, n: int) -> np.ndarray:
-    arr = np.asarray(value if value is not None else [], dtype=float).ravel()
+def indices(name: str, value, n: int | None, *, allow_negative: bool = False, allow_bool: bool = False,
+            unique: bool = True, nonempty: bool = False) -> np.ndarray:
+    """A flat int array of particle indices in 0..n−1 (None or empty gives an empty array).
+
+    ``n`` None checks everything but the upper end (for a selection made before
+    the model is known; check the range again when it is). ``nonempty`` refuses
+    an empty selection.
+
+    Integral floats are accepted (1.0 is index 1). ``allow_negative`` accepts
+    −n..−1 too and wraps them Python-style (−1 is n−1). ``allow_bool`` accepts a
+    boolean mask of length n and returns the indices of its True entries;
+    without it a boolean input is refused. ``unique`` refuses repeated indices.
+    """
+    try:
+        raw = np.asarray(value if value is not None else [])
+    except ValueError:
+        raise TypeError(f"{name} must hold integer particle indices, got {value!r}") from None
+    if nonempty and raw.size == 0:
+        raise TypeError(f"{name} must be a non-empty 1-D sequence of integer indices, got {value!r}")
+    if raw.dtype == bool:
+        if not allow_bool:
+            raise TypeError(f"{name} must hold indices, not a boolean mask; use numpy.flatnonzero(mask)")
+        if raw.shape != (n,):
+            raise ValueError(f"{name} as a boolean mask must have shape ({n},), got {raw.shape}")
+        return np.flatnonzero(raw)
+    try:
+        arr = raw.astype(float).ravel()
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must hold integer particle indices, got {value!r}") from None
     if arr.size and (not np.all(np.isfinite(arr)) or np.any(arr != np.round(arr))):
         raise TypeError(f"{name} must hold integer particle indices, got {value!r}")
     arr = arr.astype(int)
-    if arr.size and (arr.min() < 0 or arr.max() >= n):
+    if n is None:
+        if arr.size and arr.min() < 0:
+            raise ValueError(f"{name} holds the negative index {int(arr.min())}; give indices in 0..n_particles−1")
+        if unique and len(np.unique(arr)) != arr.size:
+            raise ValueError(f"{name} holds repeated indices; give each particle once")
+        return arr
+    low = -n if allow_negative else 0
+    if arr.size and (arr.min() < low or arr.max() >= n):
         raise ValueError(f"{name} holds index {arr.max() if arr.max() >= n else arr.min()}, "
-                         f"outside 0..{n - 1}")
-    if len(np.unique(arr)) != arr.size:
+                         f"outside {low}..{n - 1}")
+    if allow_negative:
+        arr = np.mod(arr, n)
+    if unique and len(np.unique(arr)) != arr.size:
         raise ValueError(f"{name} holds repeated indices")
     return arr
+
+
+def suggest(name: str, valid) -> str:
+    """A hint to append to an error: "; did you mean 'x'?" or "; valid names: a, b, c"."""
+    close = difflib.get_close_matches(name, list(valid), n=1)
+    return f"; did you mean {close[0]!r}?" if close else f"; valid names: {', '.join(sorted(valid))}"

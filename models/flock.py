@@ -25,10 +25,8 @@ Per agent, with no partner:
   step and :class:`ocp.KeyframeProblem` adds it to the controls (the step
   Function itself carries no wander). ``wander="space"`` instead uses a fixed
   random field in space, f_i(x) = A / √K · Σ_k a_ik sin(ω_ik · x + φ_ik) with
-  |ω_ik| = 2π/L, inside the step; it was measured to make the keyframe problem
-  much harder for gradient methods (a 100-agent path problem stalled at errors
-  of ~1 m where the time wander converges in tens of iterations), because the
-  force an agent feels oscillates with where the controls send it.
+  |ω_ik| = 2π/L, inside the step. Space wander makes the landscape non-convex;
+  it is used by the reliability tests (see benchmarks/README.md).
 * **Drag**: −c v_i, which keeps speeds bounded.
 
 The pair kernel is one small SX Function lifted over the n(n−1)/2 pairs with
@@ -41,12 +39,17 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
 from . import _checks
 from .integrators import symplectic_euler
 from .kernels import lift_pairs, smooth_bump
 
 __all__ = ["Flock"]
+
+_FREQUENCY_SPREAD = (0.5, 1.5)  # ω_ik = 2π/T · U(0.5, 1.5): time-wander frequencies around 1/T
+_VELOCITY_NOISE = 0.05  # std of the initial velocity noise, relative to |velocity| + the floor below
+_VELOCITY_NOISE_FLOOR = 0.1  # [m/s] added to |velocity| in the noise scale, so a resting flock still moves
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,7 +80,7 @@ class Flock:
     n_agents: int
     dim: int = 2
     seed: int = 0
-    mass: object = 1.0
+    mass: ArrayLike = 1.0
     separation_strength: float = 2.0
     separation_radius: float = 1.0
     separation_softening: float = 0.3
@@ -96,20 +99,20 @@ class Flock:
     _wander: tuple = field(init=False, repr=False)
 
     def __post_init__(self):
-        n = _checks.positive_int("n_agents", self.n_agents)
+        n = _checks.integer("n_agents", self.n_agents, minimum=1)
         if self.dim not in (2, 3) or isinstance(self.dim, bool):
             raise ValueError(f"dim must be 2 or 3, got {self.dim!r}")
-        _checks.positive_int("seed", self.seed, minimum=0)
+        _checks.integer("seed", self.seed, minimum=0)
         object.__setattr__(self, "masses", _checks.float_array("mass", self.mass, (n,), positive=True))
         if self.wander not in ("time", "space"):
             raise ValueError(f"wander must be 'time' or 'space', got {self.wander!r}")
         for name in ("separation_radius", "separation_softening", "alignment_radius",
                      "cohesion_radius", "wander_length", "wander_period"):
-            _checks.finite_float(name, getattr(self, name), positive=True)
+            _checks.real(name, getattr(self, name), positive=True)
         for name in ("separation_strength", "alignment_strength", "cohesion_strength",
                      "wander_strength", "drag"):
-            _checks.finite_float(name, getattr(self, name), nonnegative=True)
-        _checks.positive_int("wander_modes", self.wander_modes)
+            _checks.real(name, getattr(self, name), nonnegative=True)
+        _checks.integer("wander_modes", self.wander_modes, minimum=1)
         ia, ib = np.triu_indices(n, k=1)
         object.__setattr__(self, "pairs", np.stack([ia, ib], axis=1))
         rng = np.random.default_rng(self.seed)
@@ -119,7 +122,7 @@ class Flock:
         w = rng.normal(size=(K, d, n))
         w *= (2 * np.pi / self.wander_length) / np.linalg.norm(w, axis=1, keepdims=True)
         if self.wander == "time":  # angular frequencies per agent and mode, (K, 1, n)
-            w = (2 * np.pi / self.wander_period) * rng.uniform(0.5, 1.5, size=(K, 1, n))
+            w = (2 * np.pi / self.wander_period) * rng.uniform(*_FREQUENCY_SPREAD, size=(K, 1, n))
         phi = rng.uniform(0, 2 * np.pi, size=(K, 1, n))
         object.__setattr__(self, "_wander", (a, w, phi))
 
@@ -199,7 +202,7 @@ class Flock:
 
     def step_function(self, dt: float) -> ca.Function:
         """Symplectic-Euler step f(q, u) -> q_next (see :mod:`models.integrators`)."""
-        dt = _checks.finite_float("dt", dt, positive=True)
+        dt = _checks.real("dt", dt, positive=True)
         return symplectic_euler(self.force, self.masses, self.dim, dt)
 
     def initial_state(self, spacing: float = 0.7, velocity=None, jitter: float = 0.1,
@@ -208,9 +211,10 @@ class Flock:
 
         Returns x0, v0, each (n_agents, dim): positions ``spacing`` apart around
         ``center`` (default origin), plus uniform jitter of ±jitter·spacing;
-        velocities equal to ``velocity`` (default zero) plus 5 % noise.
+        velocities equal to ``velocity`` (default zero) plus Gaussian noise of standard
+        deviation 0.05 (|velocity| + 0.1 m/s).
         """
-        spacing = _checks.finite_float("spacing", spacing, positive=True)
+        spacing = _checks.real("spacing", spacing, positive=True)
         d, n = self.dim, self.n_agents
         rng = np.random.default_rng([self.seed, 1])
         side = int(np.ceil(n ** (1.0 / d)))
@@ -220,5 +224,5 @@ class Flock:
         if center is not None:
             x0 += _checks.vector("center", center, d)
         vel = np.zeros(d) if velocity is None else _checks.vector("velocity", velocity, d)
-        v0 = vel + 0.05 * (np.linalg.norm(vel) + 0.1) * rng.normal(size=(n, d))
+        v0 = vel + _VELOCITY_NOISE * (np.linalg.norm(vel) + _VELOCITY_NOISE_FLOOR) * rng.normal(size=(n, d))
         return x0, v0

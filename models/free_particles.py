@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
 from . import _checks
 from .integrators import symplectic_euler
@@ -34,21 +35,21 @@ class FreeParticles:
 
     n_particles: int
     dim: int = 2
-    mass: object = 1.0
-    gravity: object = None
+    mass: ArrayLike = 1.0
+    gravity: ArrayLike | None = None
     drag: float = 0.0
     masses: np.ndarray = field(init=False, repr=False)
     _g: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
-        n = _checks.positive_int("n_particles", self.n_particles)
-        d = _checks.positive_int("dim", self.dim)
+        n = _checks.integer("n_particles", self.n_particles, minimum=1)
+        d = _checks.integer("dim", self.dim, minimum=1)
         if d > 3:
             raise ValueError(f"dim must be 1, 2 or 3, got {d}")
         object.__setattr__(self, "masses", _checks.float_array("mass", self.mass, (n,), positive=True))
         g = np.zeros(d) if self.gravity is None else _checks.vector("gravity", self.gravity, d)
         object.__setattr__(self, "_g", g)
-        object.__setattr__(self, "drag", _checks.finite_float("drag", self.drag, nonnegative=True))
+        object.__setattr__(self, "drag", _checks.real("drag", self.drag, nonnegative=True))
 
     @property
     def n_state(self) -> int:
@@ -66,5 +67,5 @@ class FreeParticles:
 
     def step_function(self, dt: float) -> ca.Function:
         """Symplectic-Euler step f(q, u) -> q_next (see :mod:`models.integrators`)."""
-        dt = _checks.finite_float("dt", dt, positive=True)
+        dt = _checks.real("dt", dt, positive=True)
         return symplectic_euler(self.force, self.masses, self.dim, dt, expand=True)

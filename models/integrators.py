@@ -24,12 +24,40 @@ right-hand side by zero, so Δv = 0 for them and their neighbours see them fixed
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
 
 __all__ = ["symplectic_euler", "linearized_implicit_euler", "free_mask", "LINEAR_SOLVERS"]
+
+
+class _StepSymbols(NamedTuple):
+    """The symbols of one step: q = [x; v] (2·nd,) and u (nd,), nd = n_particles·dim."""
+
+    masses: np.ndarray  # (n_particles,) [kg]
+    n: int  # n_particles
+    nd: int  # n_particles * dim
+    q: ca.MX
+    u: ca.MX
+    x: ca.MX  # q[:nd]
+    v: ca.MX  # q[nd:]
+
+
+def _step_symbols(masses, dim: int) -> _StepSymbols:
+    """The prologue shared by the integrators: masses as floats and the MX symbols q, u, x, v."""
+    masses = np.asarray(masses, dtype=float)
+    n = masses.size
+    nd = n * dim
+    q = ca.MX.sym("q", 2 * nd)
+    u = ca.MX.sym("u", nd)
+    return _StepSymbols(masses, n, nd, q, u, q[:nd], q[nd:])
+
+
+def _step_function(s: _StepSymbols, x_next, v_next) -> ca.Function:
+    """``f(q, u) -> q_next = [x_next; v_next]``."""
+    return ca.Function("f", [s.q, s.u], [ca.vertcat(x_next, v_next)], ["q", "u"], ["q_next"])
 
 
 def free_mask(n_particles: int, dim: int, pinned: Sequence[int] = ()) -> np.ndarray:
@@ -60,18 +88,12 @@ def symplectic_euler(
     expand : expand the step into one SX Function (good for small systems;
         large pair/spring systems stay MX around their mapped SX kernels).
     """
-    masses = np.asarray(masses, dtype=float)
-    n = masses.size
-    nd = n * dim
-    q = ca.MX.sym("q", 2 * nd)
-    u = ca.MX.sym("u", nd)
-    x, v = q[:nd], q[nd:]
-    minv = ca.DM(np.repeat(1.0 / masses, dim))
-    v_next = v + dt * minv * (force(x, v) + u)
+    s = _step_symbols(masses, dim)
+    minv = ca.DM(np.repeat(1.0 / s.masses, dim))
+    v_next = s.v + dt * minv * (force(s.x, s.v) + s.u)
     if len(pinned):
-        v_next = ca.DM(free_mask(n, dim, pinned)) * v_next
-    x_next = x + dt * v_next
-    f = ca.Function("f", [q, u], [ca.vertcat(x_next, v_next)], ["q", "u"], ["q_next"])
+        v_next = ca.DM(free_mask(s.n, dim, pinned)) * v_next
+    f = _step_function(s, s.x + dt * v_next, v_next)
     return f.expand() if expand else f
 
 
@@ -106,17 +128,13 @@ def linearized_implicit_euler(
     """
     if linear_solver not in LINEAR_SOLVERS:
         raise ValueError(f"linear_solver must be one of {LINEAR_SOLVERS}, got {linear_solver!r}")
-    masses = np.asarray(masses, dtype=float)
-    n = masses.size
-    nd = n * dim
-    q = ca.MX.sym("q", 2 * nd)
-    u = ca.MX.sym("u", nd)
-    x, v = q[:nd], q[nd:]
-    F, K, D = linearize(x, v)
-    m = np.repeat(masses, dim)
+    s = _step_symbols(masses, dim)
+    nd = s.nd
+    F, K, D = linearize(s.x, s.v)
+    m = np.repeat(s.masses, dim)
     A = ca.DM(ca.Sparsity.diag(nd), m) - dt * D - dt**2 * K
-    rhs = dt * (F + dt * ca.mtimes(K, v) + u)
-    free = free_mask(n, dim, pinned)
+    rhs = dt * (F + dt * ca.mtimes(K, s.v) + s.u)
+    free = free_mask(s.n, dim, pinned)
     if len(pinned):
         # identity rows and columns for pinned coordinates: keep the free–free
         # entries of A (structurally), add 1 on the pinned diagonal
@@ -129,8 +147,7 @@ def linearized_implicit_euler(
         A = A * mask + eye
         rhs = ca.DM(free) * rhs
     dv = ca.solve(A, rhs, linear_solver)
-    v_next = v + dv
+    v_next = s.v + dv
     if len(pinned):
         v_next = ca.DM(free) * v_next
-    x_next = x + dt * v_next
-    return ca.Function("f", [q, u], [ca.vertcat(x_next, v_next)], ["q", "u"], ["q_next"])
+    return _step_function(s, s.x + dt * v_next, v_next)

@@ -10,12 +10,32 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-__all__ = ["safe_norm", "smooth_bump", "lift_pairs", "scatter_matrix"]
+__all__ = ["SAFE_NORM_EPS", "safe_norm", "smooth_bump", "smooth_ramp", "smooth_ramp_and_slope", "lift_pairs",
+           "scatter_matrix"]
+
+#: [m] the default softening ε of :func:`safe_norm`.
+SAFE_NORM_EPS = 1e-9
 
 
-def safe_norm(d, eps: float = 1e-9):
+def safe_norm(d, eps: float = SAFE_NORM_EPS):
     """|d| made smooth at d = 0: sqrt(|d|² + eps²) − eps (C^∞, value 0 at 0)."""
     return ca.sqrt(ca.sumsqr(d) + eps**2) - eps
+
+
+def smooth_ramp(delta, eps: float):
+    """ρ_ε(δ) = ½ (δ + √(δ² + ε²)): a C^∞ version of max(δ, 0), with ρ_ε(0) = ε/2."""
+    return smooth_ramp_and_slope(delta, eps)[0]
+
+
+def smooth_ramp_and_slope(delta, eps: float):
+    """(ρ_ε(δ), ρ_ε'(δ)) of :func:`smooth_ramp`, sharing one square root.
+
+    The slope ρ_ε'(δ) = ½ (1 + δ / √(δ² + ε²)) ∈ (0, 1) is a smooth step. Both
+    come from one square-root node, so a force built from the two has one
+    root in its expression graph (and in its derivatives).
+    """
+    root = ca.sqrt(delta**2 + eps**2)
+    return 0.5 * (delta + root), 0.5 * (1 + delta / root)
 
 
 def smooth_bump(s, radius: float):

@@ -41,16 +41,17 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
 from . import _checks
-from .kernels import safe_norm
+from .kernels import safe_norm, smooth_ramp, smooth_ramp_and_slope
 
 __all__ = ["Obstacle", "Plane", "Ground", "Sphere", "Torus", "smooth_ramp"]
 
+_MIN_NORM = 1e-12  # a normal or axis shorter than this is taken for the zero vector
+_HELPER_AXIS_LIMIT = 0.9  # |n_x| above this: n is too close to x̂ to build a frame from x̂, use ŷ
 
-def smooth_ramp(delta, eps: float):
-    """ρ_ε(δ) = ½ (δ + √(δ² + ε²)): a C^∞ version of max(δ, 0), with ρ_ε(0) = ε/2."""
-    return 0.5 * (delta + ca.sqrt(delta**2 + eps**2))
+Surface = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -72,18 +73,23 @@ class Obstacle:
 
     def __post_init__(self):
         name = type(self).__name__
-        object.__setattr__(self, "stiffness",
-                           _checks.finite_float(f"{name}.stiffness", self.stiffness, nonnegative=True))
-        object.__setattr__(self, "smoothing",
-                           _checks.finite_float(f"{name}.smoothing", self.smoothing, positive=True))
-        object.__setattr__(self, "damping",
-                           _checks.finite_float(f"{name}.damping", self.damping, nonnegative=True))
-        object.__setattr__(self, "friction",
-                           _checks.finite_float(f"{name}.friction", self.friction, nonnegative=True))
+        object.__setattr__(self, "stiffness", _checks.real(f"{name}.stiffness", self.stiffness, nonnegative=True))
+        object.__setattr__(self, "smoothing", _checks.real(f"{name}.smoothing", self.smoothing, positive=True))
+        object.__setattr__(self, "damping", _checks.real(f"{name}.damping", self.damping, nonnegative=True))
+        object.__setattr__(self, "friction", _checks.real(f"{name}.friction", self.friction, nonnegative=True))
 
-    # -- the one method each obstacle defines ------------------------------------------
+    # -- the two methods each obstacle defines -----------------------------------------
     def signed_distance(self, x):
         """φ(x) [m] of one point x (3,) (CasADi SX/MX): > 0 outside, < 0 inside."""
+        raise NotImplementedError
+
+    def surface(self, extent: float = 1.0, center=None) -> Surface:
+        """The surface φ = 0 as grids X, Y, Z [m] of one shape (for matplotlib's ``plot_surface``).
+
+        A plane has no edge, so planes give a square patch of half-width
+        ``extent`` [m] around ``center`` (3,) [m] projected into the plane;
+        closed shapes (sphere, torus) ignore both arguments.
+        """
         raise NotImplementedError
 
     # -- the penalty, shared ------------------------------------------------------------
@@ -99,9 +105,7 @@ class Obstacle:
         phi = self.signed_distance(x)
         normal = ca.gradient(phi, x)
         delta = -phi
-        root = ca.sqrt(delta**2 + self.smoothing**2)
-        ramp = 0.5 * (delta + root)
-        indicator = 0.5 * (1 + delta / root)  # ρ_ε'(δ)
+        ramp, indicator = smooth_ramp_and_slope(delta, self.smoothing)  # ρ_ε(δ), ρ_ε'(δ)
         f = self.stiffness * ramp * indicator * normal
         v_normal = ca.dot(v, normal) * normal
         if self.damping > 0:
@@ -117,35 +121,29 @@ class Obstacle:
                            [self.force(x, v), self.energy(x), self.signed_distance(x)],
                            ["x", "v"], ["f", "psi", "phi"])
 
-    def draw(self, ax, **style):
-        """Draw the obstacle's surface on a matplotlib 3-D axis (used by ``ocp.plotting.animate``).
-
-        Planes also take ``extent`` (half-width [m]) and ``center`` of the drawn patch.
-        """
-        geometry = {k: style.pop(k) for k in ("extent", "center") if k in style}
-        X, Y, Z = self._surface(**geometry)
-        style = {"color": "0.6", "alpha": 0.35, "linewidth": 0, **style}
-        return ax.plot_surface(X, Y, Z, **style)
-
-    def _surface(self):
-        raise NotImplementedError
-
     def distance(self, points) -> np.ndarray:
         """Numeric φ of points (n, 3) [m] -> (n,)."""
         P = np.atleast_2d(np.asarray(points, dtype=float))
         if P.shape[-1] != 3:
             raise ValueError(f"points must have shape (n, 3), got {P.shape}")
-        k = self.kernel()
-        out = k.map(P.shape[0])(P.T, np.zeros_like(P.T))
-        return np.asarray(out[2]).ravel()
+        out = self.kernel().map(P.shape[0])(x=P.T, v=np.zeros_like(P.T))
+        return np.asarray(out["phi"]).ravel()
 
 
 def _unit(name, value):
     vec = _checks.vector(name, value, 3)
     norm = np.linalg.norm(vec)
-    if norm < 1e-12:
+    if norm < _MIN_NORM:
         raise ValueError(f"{name} must be a non-zero vector, got {tuple(vec)}")
     return vec / norm
+
+
+def _frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit vectors e1, e2 (3,) such that (e1, e2, n) is an orthonormal frame, for a unit vector n (3,)."""
+    helper = [1.0, 0, 0] if abs(n[0]) < _HELPER_AXIS_LIMIT else [0, 1.0, 0]
+    e1 = np.cross(n, helper)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(n, e1)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -156,8 +154,8 @@ class Plane(Obstacle):
     (normalised here).  Plus the penalty parameters of :class:`Obstacle`.
     """
 
-    point: object = (0.0, 0.0, 0.0)
-    normal: object = (0.0, 0.0, 1.0)
+    point: ArrayLike = (0.0, 0.0, 0.0)
+    normal: ArrayLike = (0.0, 0.0, 1.0)
 
     def __post_init__(self):
         super().__post_init__()
@@ -167,11 +165,11 @@ class Plane(Obstacle):
     def signed_distance(self, x):
         return ca.dot(ca.DM(self.normal), x - ca.DM(self.point))
 
-    def _surface(self, extent: float = 1.0, center=None):
+    def surface(self, extent: float = 1.0, center=None) -> Surface:
+        """A square patch of half-width ``extent`` [m] around ``center`` (3,) projected into the
+        plane (default: the plane's ``point``)."""
         n = self.normal
-        e1 = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
-        e1 /= np.linalg.norm(e1)
-        e2 = np.cross(n, e1)
+        e1, e2 = _frame(n)
         s, t = np.meshgrid(np.linspace(-extent, extent, 2), np.linspace(-extent, extent, 2))
         c = self.point if center is None else np.asarray(center, float)
         c = c - n * (n @ (c - self.point))  # the patch centre, projected onto the plane
@@ -190,12 +188,15 @@ class Ground(Obstacle):
 
     def __post_init__(self):
         super().__post_init__()
-        object.__setattr__(self, "height", _checks.finite_float("Ground.height", self.height))
+        object.__setattr__(self, "height", _checks.real("Ground.height", self.height))
 
     def signed_distance(self, x):
         return x[2] - self.height
 
-    def _surface(self, extent: float = 1.0, center=(0.0, 0.0)):
+    def surface(self, extent: float = 1.0, center=None) -> Surface:
+        """A square patch of half-width ``extent`` [m] around ``center`` (x, y) or (x, y, z) [m]
+        projected onto the ground (only x and y count; default: the origin)."""
+        center = (0.0, 0.0) if center is None else center
         s, t = np.meshgrid(np.linspace(-extent, extent, 2) + center[0],
                            np.linspace(-extent, extent, 2) + center[1])
         return s, t, np.full_like(s, self.height)
@@ -208,18 +209,19 @@ class Sphere(Obstacle):
     center : (3,) c [m].  radius : R > 0 [m].  Plus the penalty parameters.
     """
 
-    center: object = (0.0, 0.0, 0.0)
+    center: ArrayLike = (0.0, 0.0, 0.0)
     radius: float = 0.5
 
     def __post_init__(self):
         super().__post_init__()
         object.__setattr__(self, "center", _checks.vector("Sphere.center", self.center, 3))
-        object.__setattr__(self, "radius", _checks.finite_float("Sphere.radius", self.radius, positive=True))
+        object.__setattr__(self, "radius", _checks.real("Sphere.radius", self.radius, positive=True))
 
     def signed_distance(self, x):
         return safe_norm(x - ca.DM(self.center)) - self.radius
 
-    def _surface(self):
+    def surface(self, extent: float = 1.0, center=None) -> Surface:
+        """The sphere (a 16 × 32 latitude–longitude grid); ``extent`` and ``center`` are ignored."""
         th, ph = np.meshgrid(np.linspace(0, np.pi, 16), np.linspace(0, 2 * np.pi, 32))
         c, R = self.center, self.radius
         return (c[0] + R * np.sin(th) * np.cos(ph), c[1] + R * np.sin(th) * np.sin(ph),
@@ -240,8 +242,8 @@ class Torus(Obstacle):
     Plus the penalty parameters of :class:`Obstacle`.
     """
 
-    center: object = (0.0, 0.0, 0.0)
-    axis: object = (0.0, 0.0, 1.0)
+    center: ArrayLike = (0.0, 0.0, 0.0)
+    axis: ArrayLike = (0.0, 0.0, 1.0)
     major_radius: float = 0.3
     minor_radius: float = 0.05
 
@@ -249,8 +251,8 @@ class Torus(Obstacle):
         super().__post_init__()
         object.__setattr__(self, "center", _checks.vector("Torus.center", self.center, 3))
         object.__setattr__(self, "axis", _unit("Torus.axis", self.axis))
-        R = _checks.finite_float("Torus.major_radius", self.major_radius, positive=True)
-        r = _checks.finite_float("Torus.minor_radius", self.minor_radius, positive=True)
+        R = _checks.real("Torus.major_radius", self.major_radius, positive=True)
+        r = _checks.real("Torus.minor_radius", self.minor_radius, positive=True)
         if r >= R:
             raise ValueError(f"Torus.minor_radius ({r}) must be smaller than major_radius ({R}); "
                              "a ring needs a hole")
@@ -264,11 +266,11 @@ class Torus(Obstacle):
         rho = safe_norm(rel - h * a)
         return safe_norm(ca.vertcat(rho - self.major_radius, h)) - self.minor_radius
 
-    def _surface(self):
+    def surface(self, extent: float = 1.0, center=None) -> Surface:
+        """The ring (a 48 × 16 grid around the core circle and the tube); ``extent`` and ``center``
+        are ignored."""
         a = self.axis
-        e1 = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
-        e1 /= np.linalg.norm(e1)
-        e2 = np.cross(a, e1)
+        e1, e2 = _frame(a)
         th, ph = np.meshgrid(np.linspace(0, 2 * np.pi, 48), np.linspace(0, 2 * np.pi, 16))
         radial = self.major_radius + self.minor_radius * np.cos(ph)
         P = (self.center[:, None, None] + radial * (np.cos(th) * e1[:, None, None]

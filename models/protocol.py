@@ -14,6 +14,8 @@ Control forces u_n are laid out like ``x_n.ravel()``: length ``n_particles*dim``
 
 Inside CasADi, ``reshape(x, dim, n_particles)`` (column-major) therefore gives
 one column per particle, which is how the pair and spring kernels gather.
+:func:`pack_state` and :func:`unpack_state` are the one implementation of this
+layout in NumPy; code that needs it calls them.
 
 The protocol
 ------------
@@ -23,8 +25,12 @@ A model is any object with
 * ``masses``: array ``(n_particles,)`` of masses M [kg], all > 0;
 * ``n_state``: ``2 * n_particles * dim``;
 * ``step_function(dt) -> casadi.Function`` returning the one-step map
-  q_{n+1} = f(q_n, u_n) with inputs ``q`` (n_state,) and ``u``
-  (n_particles*dim,) and the single output ``q_next`` (n_state,).
+  q_{n+1} = f(q_n, u_n), with dt [s] > 0.
+
+The step contract: the Function has exactly two inputs, ``q`` (n_state, 1) and
+``u`` (n_particles*dim, 1) in that order, and no free variables. Its first output is
+``q_next`` (n_state, 1), the state q_{n+1}. Any further outputs (diagnostics,
+say) are ignored by :mod:`ocp`; the models of this package have ``q_next`` only.
 
 :mod:`ocp` calls the step from MX, chains it with ``Function.mapaccum`` and
 differentiates it in reverse mode; it never looks inside.

@@ -356,26 +356,12 @@ class SubsetForces(_Factored):
     degree: int = 3
 
     def __post_init__(self):
-        arr = np.asarray(self.particles)
-        if arr.ndim != 1 or arr.size == 0 or not (np.issubdtype(arr.dtype, np.integer) or arr.dtype == bool):
-            raise TypeError(f"SubsetForces.particles must be a non-empty 1-D sequence of integer "
-                            f"indices, got {self.particles!r}")
-        if arr.dtype == bool:
-            raise TypeError("SubsetForces.particles must hold indices, not a boolean mask; "
-                            "use numpy.flatnonzero(mask)")
-        if arr.min() < 0:
-            raise ValueError(f"SubsetForces.particles holds the negative index {int(arr.min())}; "
-                             "give indices in 0..n_particles−1")
-        if np.unique(arr).size != arr.size:
-            raise ValueError("SubsetForces.particles holds repeated indices; give each particle once")
+        arr = _checks.indices("SubsetForces.particles", self.particles, None, nonempty=True)
         object.__setattr__(self, "particles", tuple(int(i) for i in arr))
         _knots("SubsetForces", self.n_knots, self.degree)
 
     def _columns(self, n_particles):
-        top = max(self.particles)
-        if top >= n_particles:
-            raise ValueError(f"SubsetForces.particles holds index {top}, outside 0..{n_particles - 1} "
-                             "(the model's particles)")
+        _checks.indices("SubsetForces.particles", self.particles, n_particles)
         return len(self.particles)
 
     def _particle_matrix(self, n_particles, dim):

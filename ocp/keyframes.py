@@ -67,15 +67,7 @@ def particle_selection(name, particles, n) -> np.ndarray:
     """The particle indices (1-D int array) a keyframe constrains: all if ``particles`` is None."""
     if particles is None:
         return np.arange(n)
-    arr = np.asarray(particles)
-    if arr.ndim != 1 or arr.size == 0 or not np.issubdtype(arr.dtype, np.integer):
-        raise TypeError(f"{name}.particles must be a non-empty 1-D sequence of integer indices, got {particles!r}")
-    if arr.min() < 0 or arr.max() >= n:
-        bad = arr.min() if arr.min() < 0 else arr.max()
-        raise ValueError(f"{name}.particles holds index {int(bad)}, outside 0..{n - 1}")
-    if np.unique(arr).size != arr.size:
-        raise ValueError(f"{name}.particles holds repeated indices")
-    return arr.astype(int)
+    return _checks.indices(f"{name}.particles", particles, n, nonempty=True)
 
 
 @dataclass(frozen=True)
@@ -187,10 +179,3 @@ class CenterOfMassKeyframe(Keyframe):
             c = c + ca.sumsqr(ca.mtimes(V, w) - target[d:2 * d])
         return c
 
-
-def __getattr__(name):  # TEMPORARY during the layout change: ShapeKeyframe moved to ocp.shapes
-    if name == "ShapeKeyframe":
-        from .shapes import ShapeKeyframe
-
-        return ShapeKeyframe
-    raise AttributeError(name)
