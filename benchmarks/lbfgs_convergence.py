@@ -1,4 +1,4 @@
-"""Convergence of the two L-BFGS methods on the flock examples: scipy's L-BFGS-B vs the two-loop path.
+"""Convergence of the two L-BFGS methods on the flock examples: scipy's L-BFGS-B vs the lean method.
 
 Usage::
 
@@ -25,18 +25,16 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 import ocp  # noqa: E402
 
-METHODS = ("scipy", "two-loop")
+REPO = Path(__file__).resolve().parents[1]
+METHODS = ("scipy", "lean")
 LEVELS = (1e-2, 1e-4, 1e-6)
 
 

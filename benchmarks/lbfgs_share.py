@@ -1,4 +1,4 @@
-"""The optimiser's own share of an L-BFGS iteration: scipy's L-BFGS-B vs the two-loop path.
+"""The optimiser's own share of an L-BFGS iteration: scipy's L-BFGS-B vs the lean method.
 
 Usage::
 
@@ -7,7 +7,7 @@ Usage::
 
 Each scenario is built by ``benchmarks/run.py``'s ``build`` (the same problems as
 the main benchmark), compiled (codegen, the default), and solved with
-``ocp.LBFGS(max_iter=K, method=m)`` for m = "scipy" and "two-loop", the two
+``ocp.LBFGS(max_iter=K, method=m)`` for m = "scipy" and "lean", the two
 methods alternating for ``--repeats`` rounds (medians reported; a load spike on
 the shared machine hits both alike).
 
@@ -18,9 +18,11 @@ Reported per method:
   tracker's bookkeeping and the final simulation of the returned controls);
 * optimiser time per iteration = ``stats["time_optimizer"] / iterations``;
 * in-loop optimiser time per iteration: between the first and the last
-  iteration record, wall time minus evaluation time, per iteration (the
+  iteration, wall time minus evaluation time, per iteration (the
   per-iteration cost alone, without the fixed set-up and final simulation);
-  measured by wrapping ``Tracker.record`` (the library is not modified);
+  read from the ``ocp.Iterate`` of each iteration (``time``,
+  ``time_evaluation``, ``n_evaluations``) by a callback. As every callback,
+  it receives a copy of u per iteration, which the figures include;
 * evaluations per iteration, wall time per evaluation and per iteration.
 
 All timings are wall clock, as in ``stats``; BLAS is pinned to one thread.
@@ -30,56 +32,34 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import run as bench  # noqa: E402  (sets the thread environment before numpy loads)
+import run as bench  # benchmarks/run.py, beside this script: sets the BLAS thread environment before numpy loads
 
-import numpy as np  # noqa: E402
+# isort: split
+import numpy as np
 
-import ocp  # noqa: E402
-from ocp.solvers import tracking as _tracking  # noqa: E402
+import ocp
 
-METHODS = ("scipy", "two-loop")
-
-
-class RecordProbe:
-    """Wraps Tracker.record to log (wall, evaluation time, evaluations) at every iteration record."""
-
-    def __init__(self):
-        self.log = []
-        self._orig = _tracking.Tracker.record
-
-    def __enter__(self):
-        probe = self
-
-        def record(tracker, f, g=None, u=None):
-            probe.log.append((tracker.elapsed(), tracker.t_eval, tracker.n_eval))
-            return probe._orig(tracker, f, g, u)
-
-        _tracking.Tracker.record = record
-        return self
-
-    def __exit__(self, *exc):
-        _tracking.Tracker.record = self._orig
+METHODS = ("scipy", "lean")
 
 
 def one_solve(compiled, method: str, iterations: int, history: int) -> dict:
-    solver = ocp.LBFGS(max_iter=iterations, history=history, method=method, codegen=True)
-    with RecordProbe() as probe:
-        cpu = time.process_time()
-        sol = ocp.solve(compiled, solver)
-        cpu = time.process_time() - cpu
+    seen = []                                          # the ocp.Iterate of every iteration
+    solver = ocp.LBFGS(max_iter=iterations, history_length=history, method=method, codegen=True,
+                       callback=seen.append)
+    cpu = time.process_time()
+    sol = ocp.solve(compiled, solver)
+    cpu = time.process_time() - cpu
     st = sol.stats
-    (w0, e0, n0), (w1, e1, n1) = probe.log[0], probe.log[-1]
+    first, last = seen[0], seen[-1]
     its = max(sol.iterations, 1)
-    return {"method": st["method"], "iterations": sol.iterations, "evaluations": sol.n_evaluations,
+    loop_its = max(len(seen) - 1, 1)
+    return {"method": method, "iterations": sol.iterations, "evaluations": sol.n_evaluations,
             "status": sol.status.name, "objective": sol.objective, "wall": sol.wall_time, "cpu": cpu,
             "share": st["time_optimizer"] / sol.wall_time, "opt_per_it": st["time_optimizer"] / its,
-            "loop_opt_per_it": ((w1 - w0) - (e1 - e0)) / max(len(probe.log) - 1, 1),
-            "evals_per_it": (n1 - n0) / max(len(probe.log) - 1, 1),
+            "loop_opt_per_it": (last.time_optimizer - first.time_optimizer) / loop_its,
+            "evals_per_it": (last.n_evaluations - first.n_evaluations) / loop_its,
             "per_eval": st["time_evaluation"] / max(sol.n_evaluations, 1)}
 
 

@@ -24,8 +24,7 @@ from .problem import KeyframeProblem, ProblemFunctions
 from .results import Result, load_result, save_result
 from .scenario import Scenario, load_scenario
 from .shapes import ShapeKeyframe
-from .solution import Solution, Status
-from .solvers.tracking import Iterate  # TEMPORARY: moves to solution.py
+from .solution import Iterate, Solution, Status
 from .solve import solve
 from .solvers import LBFGS, AbstractSolver, Ipopt
 from .trajectory import Trajectory

@@ -2,21 +2,22 @@
 
 from __future__ import annotations
 
-from .solvers import Ipopt
-from .solvers import LBFGS
 from .problem import KeyframeProblem
 from .solution import Solution
+from .solvers.base import AbstractSolver
+from .solvers.lbfgs import LBFGS
 
 __all__ = ["solve"]
 
 
-def solve(problem: KeyframeProblem, solver=None, u0=None) -> Solution:
+def solve(problem: KeyframeProblem, solver: AbstractSolver | None = None, u0=None) -> Solution:
     """Find argmin_u φ(u) for ``problem`` with ``solver``.
 
     Parameters
     ----------
     problem : an :class:`ocp.KeyframeProblem`.
-    solver : :class:`ocp.LBFGS` (default) or :class:`ocp.Ipopt`.
+    solver : :class:`ocp.LBFGS` (default), :class:`ocp.Ipopt`, or any
+        :class:`ocp.solvers.AbstractSolver`.
     u0 : initial controls, shaped ``problem.u_shape`` or flat; zeros by default
         (a warm start: pass a previous ``Solution.u``).
 
@@ -26,10 +27,10 @@ def solve(problem: KeyframeProblem, solver=None, u0=None) -> Solution:
     if not isinstance(problem, KeyframeProblem):
         raise TypeError(f"problem must be an ocp.KeyframeProblem, got {type(problem).__name__}")
     solver = LBFGS() if solver is None else solver
-    if not hasattr(solver, "run"):
-        raise TypeError(f"solver must be an ocp solver such as ocp.LBFGS() or ocp.Ipopt(), "
-                        f"got {type(solver).__name__}")
+    if not isinstance(solver, AbstractSolver):
+        raise TypeError(f"solver must be an ocp solver such as ocp.LBFGS() or ocp.Ipopt() (an "
+                        f"ocp.solvers.AbstractSolver), got {type(solver).__name__}")
     u0 = problem.flat_u(u0)
-    if getattr(solver, "codegen", False):
+    if solver.codegen:
         problem = problem.compile()
     return solver.run(problem, u0)

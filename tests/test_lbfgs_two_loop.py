@@ -1,4 +1,5 @@
-"""The lean two-loop L-BFGS path (``ocp/_lbfgs_two_loop.py``, ``LBFGS(method=...)``).
+"""The lean L-BFGS method (``LBFGS(method="lean")``, alias "two-loop"): ``ocp/solvers/lbfgs.py``,
+its memory (``ocp/solvers/lbfgs_memory.py``) and line search (``ocp/solvers/line_search.py``).
 
 It must reach the same optima as scipy's L-BFGS-B on unbounded problems, back
 off from NaN trials, honour every limit through the shared Tracker, and never
@@ -8,19 +9,29 @@ run on a problem with bounds.
 from __future__ import annotations
 
 import dataclasses
+import io
 import math
+import warnings
 
+import helpers
 import numpy as np
 import pytest
+from helpers import log_spring as log_spring_problem
+from helpers import slow_flock as slow_problem
 
 import models
 import ocp
-from ocp.solvers import lbfgs_memory as _lbfgs_two_loop
-from ocp.solvers.tracking import StopSolve
-from test_closed_form import lq  # noqa: F401  (the LQ problem and its closed-form optimum)
-from test_reliability import log_spring_problem, slow_problem
+from ocp.solvers import StopSolve, lbfgs_memory, line_search
+from ocp.solvers.lbfgs import minimise_lean
+from ocp.solvers.progress import Column, ProgressPrinter
 
 TWO_LOOP = ocp.LBFGS(method="two-loop", codegen=False)
+
+
+@pytest.fixture(scope="module")
+def lq():
+    """(problem, u*, φ*): the LQ problem with its closed-form optimum."""
+    return helpers.lq()
 
 
 def small_flock(dim=2):
@@ -92,7 +103,7 @@ def test_compact_product_is_the_two_loop_recursion_and_the_lbfgs_matrix():
     n, m = 30, 4
     A = rng.normal(size=(n, n))
     B = A @ A.T + np.eye(n)                              # a convex quadratic's Hessian
-    mem = _lbfgs_two_loop._Memory(m, n)
+    mem = lbfgs_memory.Memory(m, n)
     kept = []
     x, g = rng.normal(size=n), None
     g = B @ x
@@ -134,13 +145,13 @@ def test_nan_trials_make_the_line_search_back_off():
 
 
 class FakeTracker:
-    """The part of ocp._tracking.Tracker the two-loop path uses, around a plain function."""
+    """The part of ocp.solvers.tracking.Tracker the lean path uses, around a plain function."""
 
     def __init__(self, fun):
-        self.fun, self.n_eval, self.history, self.points = fun, 0, [], []
+        self.fun, self.n_evaluations, self.history, self.points = fun, 0, [], []
 
-    def fg(self, u):
-        self.n_eval += 1
+    def evaluate(self, u):
+        self.n_evaluations += 1
         f, g = self.fun(np.array(u))
         return f, g, bool(np.isfinite(f) and np.all(np.isfinite(g)))
 
@@ -157,10 +168,10 @@ def rosenbrock(u):
 
 def run(fun, u0, **kw):
     tracker = FakeTracker(fun)
-    f0, g0, _ = tracker.fg(u0)
+    f0, g0, _ = tracker.evaluate(u0)
     tracker.record(f0, g0, u0)
-    options = dict(history=5, gtol=1e-10, ftol=0.0, max_iter=500, max_evaluations=5000) | kw
-    status, message, iterations = _lbfgs_two_loop.minimize(tracker, np.array(u0, float), f0, g0, **options)
+    options = dict(history_length=5, gtol=1e-10, ftol=0.0, max_iter=500, max_evaluations=5000) | kw
+    status, message, iterations = minimise_lean(tracker, np.array(u0, float), f0, g0, **options)
     return tracker, status, message, iterations
 
 
@@ -170,7 +181,7 @@ def test_rosenbrock_converges_and_every_step_decreases():
     np.testing.assert_allclose(tracker.points[-1], [1.0, 1.0], atol=1e-8)
     assert len(tracker.history) == iterations + 1
     assert np.all(np.diff(tracker.history) < 0)
-    assert iterations < 100 and tracker.n_eval < 1.5 * iterations + 20
+    assert iterations < 100 and tracker.n_evaluations < 1.5 * iterations + 20
 
 
 def test_a_wall_of_nan_is_never_accepted():
@@ -215,13 +226,13 @@ def test_steps_satisfy_the_strong_wolfe_conditions_on_a_quadratic():
     assert status is ocp.Status.CONVERGED
     # φ's round-off (~1e-16 |φ|) limits x to ~1e-8 here: either test may stop the solve
     np.testing.assert_allclose(tracker.points[-1], np.linalg.solve(H, b), atol=1e-6)
-    for x, x_new in zip(tracker.points[:-1], tracker.points[1:]):
+    for x, x_new in zip(tracker.points[:-1], tracker.points[1:], strict=True):
         d = x_new - x
         f0, g0 = quad(x)[0], H @ x - b
         f1, g1 = quad(x_new)[0], H @ x_new - b
         # with α folded into d: φ(1) <= φ(0) + c₁ φ'(0) and |φ'(1)| <= c₂ |φ'(0)|
-        assert f1 <= f0 + _lbfgs_two_loop.C1 * (g0 @ d) + 1e-12 * abs(f0)
-        assert abs(g1 @ d) <= _lbfgs_two_loop.C2 * abs(g0 @ d) + 1e-12
+        assert f1 <= f0 + line_search.C1 * (g0 @ d) + 1e-12 * abs(f0)
+        assert abs(g1 @ d) <= line_search.C2 * abs(g0 @ d) + 1e-12
 
 
 # ---------------------------------------------------------------------------- limits
@@ -311,3 +322,75 @@ def test_unknown_method_suggests_the_nearest(bad, hint):
 def test_method_must_be_a_string():
     with pytest.raises(TypeError, match="LBFGS.method must be a string"):
         ocp.LBFGS(method=None)
+
+
+def test_lean_is_the_two_loop_method_under_its_own_name(lq):
+    problem, _, _ = lq
+    a = ocp.solve(problem, ocp.LBFGS(codegen=False, method="lean", max_iter=5))
+    b = ocp.solve(problem, ocp.LBFGS(codegen=False, method="two-loop", max_iter=5))
+    assert a.stats["method"] == b.stats["method"] == "two-loop"       # the label results have always had
+    assert a.u.tobytes() == b.u.tobytes() and a.n_evaluations == b.n_evaluations
+    assert ocp.LBFGS(method="lean").method_for(problem) == "lean"
+    with pytest.raises(ValueError, match=r"method='lean'.*without bounds"):
+        ocp.solve(problem.replace(u_bounds=(-1.0, 1.0)), ocp.LBFGS(codegen=False, method="lean"))
+
+
+# ---------------------------------------------------------------------------- renamed settings
+@pytest.mark.parametrize("cls", [ocp.LBFGS, ocp.Ipopt])
+def test_history_is_the_deprecated_name_of_history_length(cls):
+    with pytest.warns(DeprecationWarning, match="history_length"):
+        solver = cls(history=3)
+    assert solver.history_length == 3 and solver == cls(history_length=3)
+    with pytest.warns(DeprecationWarning):
+        assert solver.history == 3
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert dataclasses.replace(solver, max_iter=2).history_length == 3
+    with pytest.raises(TypeError, match="history_length"):
+        cls(history=3, history_length=4)
+
+
+def test_scenario_options_still_accept_history():
+    assert {"history", "history_length"} <= ocp.solvers.SOLVERS["lbfgs"].options
+    assert {"history", "history_length"} <= ocp.solvers.SOLVERS["ipopt-ms"].options
+
+
+# ---------------------------------------------------------------------------- workspace and progress
+def test_workspace_finds_numpys_huge_page_switch_and_restores_it():
+    # private numpy API: if a numpy release moves it, the buffers silently get huge pages again
+    switch = lbfgs_memory._SET_MADVISE_HUGEPAGE
+    assert switch is not None, "numpy's _set_madvise_hugepage moved: update ocp/solvers/lbfgs_memory.py"
+    before = switch(True)
+    switch(before)
+    a = lbfgs_memory.workspace(3, 5)
+    assert a.shape == (3, 5) and a.dtype == np.float64
+    assert switch(before) == before                      # the setting is restored
+
+
+def test_verbose_prints_a_header_and_one_line_per_iteration(lq, capsys):
+    problem, _, _ = lq
+    sol = ocp.solve(problem, dataclasses.replace(TWO_LOOP, verbose=True, max_iter=3))
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].split() == ["lbfgs", "iter", "objective", "|grad|inf", "time", "[s]", "s/eval"]
+    assert len(lines) == sol.iterations + 2
+    assert [int(line.split()[0]) for line in lines[1:]] == list(range(sol.iterations + 1))
+    assert float(lines[-1].split()[1]) == pytest.approx(sol.history[-1], rel=1e-6)
+
+
+def test_progress_printer_takes_a_stream_and_extra_columns():
+    stream = io.StringIO()
+    printer = ProgressPrinter("x", stream, extra_columns=[Column("evals", 6, lambda it: f"{it.n_evaluations}")])
+    for k in range(2):
+        printer(ocp.Iterate(k, 1.0 / (k + 1), 0.5, 0.1 * k, 1e-3, None, time_evaluation=0.05 * k, n_evaluations=k))
+    header, first, second = stream.getvalue().splitlines()
+    assert header.endswith(" evals") and len(header) == len(first) == len(second)
+    assert second.split()[-1] == "1"
+
+
+def test_iterates_carry_the_evaluation_time(lq):
+    problem, _, _ = lq
+    seen = []
+    sol = ocp.solve(problem, dataclasses.replace(TWO_LOOP, max_iter=4, callback=seen.append))
+    assert [it.n_evaluations for it in seen] == sorted(it.n_evaluations for it in seen)
+    assert seen[-1].n_evaluations == sol.n_evaluations
+    assert all(0.0 <= it.time_evaluation <= it.time and it.time_optimizer >= 0.0 for it in seen)

@@ -12,15 +12,18 @@ from __future__ import annotations
 import abc
 import contextlib
 import dataclasses
+import functools
+import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 from ..solution import Solution, Status
 
 __all__ = ["SOLVERS", "AbstractSolver", "SolverEntry", "StopSolve", "available_solvers", "register_solver",
-           "stopping_status"]
+           "renamed_field", "stopping_status"]
 
 
 class AbstractSolver(abc.ABC):
@@ -65,6 +68,10 @@ def stopping_status():
         with stopping_status() as stop:
             run_the_optimiser()
         status = stop.status or status_from_the_optimiser
+
+    A Ctrl-C that lands inside a CasADi call (e.g. in a progress callback that
+    CasADi calls) surfaces as a SystemError ("… returned a result with an
+    exception set") whose cause is the KeyboardInterrupt: it counts as one.
     """
     record = StopRecord()
     try:
@@ -73,6 +80,41 @@ def stopping_status():
         record.status = stop.status
     except KeyboardInterrupt:
         record.status = Status.INTERRUPTED
+    except SystemError as exc:
+        if not isinstance(exc.__cause__, KeyboardInterrupt):
+            raise
+        record.status = Status.INTERRUPTED
+
+
+def renamed_field(old: str, new: str):
+    """Class decorator for a dataclass whose field ``new`` used to be called ``old``.
+
+    ``cls(old=value)`` still works, as ``cls(new=value)``, and ``obj.old`` still
+    reads ``obj.new``; both warn with a DeprecationWarning. Giving both is a TypeError.
+    """
+
+    def decorate(cls):
+        init = cls.__init__
+        message = f"{cls.__name__}.{old} is deprecated: use {cls.__name__}.{new}"
+
+        @functools.wraps(init)
+        def __init__(self, *args, **kwargs):
+            if old in kwargs:
+                if new in kwargs:
+                    raise TypeError(f"{cls.__name__}() got both {new} and {old} (its deprecated name); give {new}")
+                warnings.warn(message, DeprecationWarning, stacklevel=2)
+                kwargs[new] = kwargs.pop(old)
+            init(self, *args, **kwargs)
+
+        def read_old(self):
+            warnings.warn(message, DeprecationWarning, stacklevel=2)
+            return getattr(self, new)
+
+        cls.__init__ = __init__
+        setattr(cls, old, property(read_old, doc=f"Deprecated name of {new}."))
+        return cls
+
+    return decorate
 
 
 # ---------------------------------------------------------------------------- registry

@@ -8,11 +8,12 @@ choices. Two transcriptions are available:
 
       minimise_u φ(u; p)   subject to   u_lo <= u <= u_hi  [, ‖(C_n u)_i‖² <= F_max²]
 
-  IPOPT gets φ and its gradient (the adjoint sweep) from CasADi's AD; the
-  Hessian is approximated by limited-memory BFGS by default, because the exact
-  Hessian of a long rollout is dense in u and expensive.
-* ``"multiple_shooting"`` (:mod:`ocp.multiple_shooting`): the states q_1 … q_N
-  are decision variables too and the dynamics q_{n+1} = f(q_n, C_n u) become
+  IPOPT gets φ and its gradient dφ/du (the adjoint sweep, :func:`ocp.adjoint.reverse_sweep`,
+  which CasADi's reverse mode of the rollout calls); the Hessian is approximated by
+  limited-memory BFGS by default, because the exact Hessian of a long rollout is
+  dense in u and expensive.
+* ``"multiple_shooting"`` (:mod:`ocp.transcription.multiple_shooting`): the states
+  q_1 … q_N are decision variables too and the dynamics q_{n+1} = f(q_n, C_n u) become
   equality constraints; the Hessian of the Lagrangian is CasADi's exact one
   (sparse: each step couples only q_n, q_{n+1} and the controls acting at n).
 
@@ -28,8 +29,8 @@ from __future__ import annotations
 import signal
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import casadi as ca
 import numpy as np
@@ -38,9 +39,22 @@ from threadpoolctl import threadpool_limits
 from .. import _checks
 from ..solution import Solution, Status
 from ..transcription import NLP, TRANSCRIPTIONS, transcribe
-from .tracking import StopSolve, Tracker
+from .base import AbstractSolver, renamed_field, stopping_status
+from .tracking import Tracker
 
 __all__ = ["Ipopt"]
+
+# An iterate meets the force limit if max ‖f‖² <= F_max² (1 + FORCE_LIMIT_RTOL): IPOPT's
+# iterates may exceed its constraints by its own tolerances.
+FORCE_LIMIT_RTOL = 1e-6
+
+# The tracker's time limit: time_limit × TIME_LIMIT_FACTOR + TIME_LIMIT_SLACK [s]. It is only a
+# backstop: IPOPT's own max_wall_time (set to time_limit) must act first, so that IPOPT ends
+# its iteration and returns its point and status (TIME_LIMIT) and its statistics. The
+# tracker's clock starts before the NLP is built and IPOPT checks its limit once per
+# iteration, so the backstop leaves 5 % and half a second for the set-up and one iteration.
+TIME_LIMIT_FACTOR = 1.05
+TIME_LIMIT_SLACK = 0.5
 
 _STATUS = {
     "Solve_Succeeded": Status.CONVERGED,
@@ -57,7 +71,7 @@ _STATUS = {
 }
 
 
-# ---------------------------------------------------------------------------- progress
+# ---------------------------------------------------------------------------- iteration callback
 class _IterationCallback(ca.Callback):
     """IPOPT iteration callback: records φ(u_k) and forwards to the tracker.
 
@@ -66,10 +80,10 @@ class _IterationCallback(ca.Callback):
     best iterate is kept only among those meeting the force limit.
     """
 
-    def __init__(self, tracker: Tracker, tr: NLP, n_p: int, rollout_objective: bool,
+    def __init__(self, tracker: Tracker, nlp: NLP, n_p: int, rollout_objective: bool,
                  force_limit: float | None):
         ca.Callback.__init__(self)
-        self.tracker, self.tr, self.n_p = tracker, tr, n_p
+        self.tracker, self.nlp, self.n_p = tracker, nlp, n_p
         self.rollout_objective = rollout_objective
         self.limit2 = None if force_limit is None else force_limit**2
         self.stop = None
@@ -90,9 +104,9 @@ class _IterationCallback(ca.Callback):
     def get_sparsity_in(self, i):
         n = ca.nlpsol_out(i)
         if n in ("x", "lam_x"):
-            return ca.Sparsity.dense(self.tr.n_w)
+            return ca.Sparsity.dense(self.nlp.n_w)
         if n in ("g", "lam_g"):
-            return ca.Sparsity.dense(self.tr.n_g)
+            return ca.Sparsity.dense(self.nlp.n_g)
         if n == "lam_p":
             return ca.Sparsity.dense(self.n_p)
         if n == "f":
@@ -101,32 +115,26 @@ class _IterationCallback(ca.Callback):
 
     def eval(self, arg):
         w = np.asarray(arg[0]).ravel()
-        u = w[:self.tr.n_u].copy()
+        u = w[:self.nlp.n_u].copy()
         t = self.tracker
-        if self.rollout_objective:
-            f = float(t.f_fn(u, t.p))
-        else:
-            f = float(arg[1])
+        f = t.objective(u) if self.rollout_objective else float(arg[1])
         feasible = True
         if self.limit2 is not None:
-            g = np.asarray(arg[2]).ravel()[self.tr.force_rows]
-            feasible = g.size == 0 or float(np.max(g)) <= self.limit2 * (1 + 1e-6)
-        if feasible and np.isfinite(f) and f < t.best_f:
-            t.best_f, t.best_u = f, u
-        try:
+            g = np.asarray(arg[2]).ravel()[self.nlp.force_rows]
+            feasible = g.size == 0 or float(np.max(g)) <= self.limit2 * (1 + FORCE_LIMIT_RTOL)
+        if feasible and np.isfinite(f) and f < t.best_objective:
+            t.best_objective, t.best_u = f, u
+        with stopping_status() as stop:
             t.record(f, None, u)
-        except StopSolve as stop:
+        if stop.status is not None:
             self.stop = stop.status
-            return [1]
-        except KeyboardInterrupt:
-            self.stop = Status.INTERRUPTED
-            return [1]
         return [1] if self.stop is not None else [0]
 
 
 # ---------------------------------------------------------------------------- the solver
+@renamed_field("history", "history_length")
 @dataclass(frozen=True)
-class Ipopt:
+class Ipopt(AbstractSolver):
     """Settings of the IPOPT solver.
 
     Attributes
@@ -135,12 +143,13 @@ class Ipopt:
     tol : IPOPT's convergence tolerance.
     transcription : "single_shooting" (default; decision variables u) or
         "multiple_shooting" (u and the states q_1 … q_N, dynamics as equality
-        constraints; :mod:`ocp.multiple_shooting`).
+        constraints; :mod:`ocp.transcription.multiple_shooting`).
     hessian : None (default: "limited-memory" for single shooting, "exact" for
         multiple shooting), "limited-memory" or "exact".
-    history : limited-memory history length.
-    time_limit : seconds, or None.
-    verbose : print one line per iteration.
+    history_length : pairs kept by the limited-memory Hessian (IPOPT's
+        ``limited_memory_max_history``). ``history=`` is its deprecated name.
+    time_limit : seconds, or None (IPOPT's ``max_wall_time``).
+    verbose : print one line per iteration (:class:`ocp.solvers.progress.ProgressPrinter`).
     print_level : IPOPT's own output level (0 = silent).
     callback : called with an :class:`ocp.Iterate` after each iteration.
     options : further IPOPT options, e.g. {"mu_strategy": "adaptive"}.
@@ -151,10 +160,7 @@ class Ipopt:
         shooting builds its own NLP from the step Function and always runs in
         the VM; its compiled rollout is used only to report φ(u_k).
 
-    ``Solution.stats`` adds "transcription", "hessian", "n_variables",
-    "n_constraints", "constraint_violation" (max over g, if any), "time_setup"
-    (seconds to build the NLP and IPOPT, inside the wall time) and IPOPT's
-    per-function counts and times ("n_call_nlp_*", "t_wall_nlp_*").
+    ``Solution.stats`` adds IPOPT's own keys (the table in :class:`ocp.Solution`).
 
     Constraints: box bounds ``problem.u_bounds`` become IPOPT's variable bounds;
     ``problem.force_limit`` F_max becomes ‖f‖² <= F_max² for every distinct
@@ -165,7 +171,7 @@ class Ipopt:
     tol: float = 1e-8
     transcription: str = "single_shooting"
     hessian: str | None = None
-    history: int = 10
+    history_length: int = 10
     time_limit: float | None = None
     verbose: bool = False
     print_level: int = 0
@@ -177,7 +183,7 @@ class Ipopt:
     def __post_init__(self):
         _checks.integer("Ipopt.max_iter", self.max_iter, minimum=0)
         _checks.real("Ipopt.tol", self.tol, positive=True)
-        _checks.integer("Ipopt.history", self.history, minimum=1)
+        _checks.integer("Ipopt.history_length", self.history_length, minimum=1)
         _checks.integer("Ipopt.print_level", self.print_level, minimum=0, maximum=12)
         if self.transcription not in TRANSCRIPTIONS:
             raise ValueError(f"Ipopt.transcription must be one of {TRANSCRIPTIONS}, got "
@@ -206,7 +212,7 @@ class Ipopt:
             "ipopt.max_iter": self.max_iter,
             "ipopt.tol": self.tol,
             "ipopt.hessian_approximation": self.hessian_approximation,
-            "ipopt.limited_memory_max_history": self.history,
+            "ipopt.limited_memory_max_history": self.history_length,
             "ipopt.print_level": self.print_level,
             "ipopt.sb": "yes",
             # IPOPT relaxes bounds by 1e-8 relative while it iterates; project the
@@ -231,67 +237,85 @@ class Ipopt:
     def run(self, problem, u0: np.ndarray) -> Solution:
         tracker = Tracker(problem, None, self.callback, self.verbose, self.name)
         t_setup = time.perf_counter()
-        tr = self.transcribe(problem, u0)
-        progress = _IterationCallback(tracker, tr, problem.layout.size,
-                             rollout_objective=tr.name != "single_shooting",
-                             force_limit=problem.force_limit)
+        nlp = self.transcribe(problem, u0)
+        on_iteration = _IterationCallback(tracker, nlp, problem.layout.size,
+                                          rollout_objective=nlp.name != "single_shooting",
+                                          force_limit=problem.force_limit)
         opts = self.nlp_options()
-        opts["iteration_callback"] = progress
+        opts["iteration_callback"] = on_iteration
         if self.time_limit is not None:
-            tracker.time_limit = self.time_limit * 1.05 + 0.5  # IPOPT's own limit acts first
+            tracker.time_limit = self.time_limit * TIME_LIMIT_FACTOR + TIME_LIMIT_SLACK
         try:
-            solver = ca.nlpsol(f"keyframe_ipopt_{tr.name}", "ipopt", tr.nlp, opts)
+            solver = ca.nlpsol(f"keyframe_ipopt_{nlp.name}", "ipopt", nlp.nlp, opts)
         except RuntimeError as exc:
             raise ValueError(f"IPOPT rejected its options: {exc}") from None
         t_setup = time.perf_counter() - t_setup
-        args = {"x0": tr.x0, "p": problem.parameters, "lbx": tr.lbx, "ubx": tr.ubx}
-        if tr.n_g:
-            args["lbg"], args["ubg"] = tr.lbg, tr.ubg
-        res = None
-        error = None  # the text of an evaluation error that stopped IPOPT
-        # CasADi swallows a KeyboardInterrupt raised inside IPOPT's evaluations, so
-        # Ctrl-C only sets a flag here and the iteration callback asks IPOPT to stop.
+        args = {"x0": nlp.x0, "p": problem.parameters, "lbx": nlp.lbx, "ubx": nlp.ubx}
+        if nlp.n_g:
+            args["lbg"], args["ubg"] = nlp.lbg, nlp.ubg
+        res, error = self._solve_with_interrupts(solver, args, on_iteration)
+        u_final = None if res is None else np.asarray(res["x"]).ravel()[:nlp.n_u]
+        ipopt_stats = solver.stats()
+        ret = ipopt_stats.get("return_status", "")
+        fallback = Status.CONVERGED if ipopt_stats.get("success") else Status.FAILED
+        status = on_iteration.stop or _STATUS.get(ret, fallback)
+        _keep_final_point(tracker, problem, u_final, status)
+        stats = self._collect_stats(ipopt_stats, nlp, res, error, t_setup)
+        return tracker.solution(status, ipopt_stats.get("iter_count", len(tracker.history) - 1), u_final, stats)
+
+    def _solve_with_interrupts(self, solver, args: dict, on_iteration: _IterationCallback):
+        """Run IPOPT; returns (its result or None, the text of an evaluation error that stopped it or None).
+
+        CasADi swallows a KeyboardInterrupt raised inside IPOPT's evaluations, so
+        Ctrl-C only sets ``on_iteration.stop`` here and the iteration callback asks
+        IPOPT to stop. A stop that escapes IPOPT anyway sets ``on_iteration.stop`` too.
+        """
         previous = None
         if threading.current_thread() is threading.main_thread():
             def on_sigint(signum, frame):
-                progress.stop = Status.INTERRUPTED
+                on_iteration.stop = Status.INTERRUPTED
             previous = signal.signal(signal.SIGINT, on_sigint)
+        res = error = None
         with threadpool_limits(limits=self.blas_threads):
             try:
-                res = solver(**args)
-                u_final = np.asarray(res["x"]).ravel()[:tr.n_u]
-            except KeyboardInterrupt:
-                progress.stop = Status.INTERRUPTED
-                u_final = None
+                with stopping_status() as stop:
+                    res = solver(**args)
+                if stop.status is not None:
+                    on_iteration.stop = stop.status
             except RuntimeError as exc:  # evaluation errors inside IPOPT
-                progress.stop = progress.stop or Status.FAILED
-                u_final = None
+                on_iteration.stop = on_iteration.stop or Status.FAILED
                 error = str(exc).strip()
             finally:
                 if previous is not None:
                     signal.signal(signal.SIGINT, previous)
-        stats = solver.stats()
-        ret = stats.get("return_status", "")
-        status = progress.stop or _STATUS.get(ret, Status.CONVERGED if stats.get("success") else Status.FAILED)
-        t_eval = sum(v for k, v in stats.items() if k.startswith("t_wall_nlp_") and isinstance(v, float))
-        n_eval = sum(v for k, v in stats.items() if k.startswith("n_call_nlp_") and isinstance(v, int))
-        if u_final is not None:
-            f = float(problem.functions.objective(u_final, problem.parameters))
-            if status is Status.CONVERGED or (np.isfinite(f) and f <= tracker.best_f):
-                # converged: the final point, projected onto the bounds and meeting the
-                # constraints, wins over an earlier iterate that was (slightly) outside them
-                tracker.best_f, tracker.best_u = f, u_final
-        if tracker.best_u is not None and problem.u_bounds is not None:
-            tracker.best_u = np.clip(tracker.best_u, *problem.u_bounds)  # IPOPT's relaxed bounds
+        return res, error
+
+    def _collect_stats(self, ipopt_stats: dict, nlp: NLP, res, error: str | None, t_setup: float) -> dict:
+        """``Solution.stats`` from IPOPT's statistics and the final point ``res`` (None if it stopped)."""
+        ret = ipopt_stats.get("return_status", "")
+        t_eval = sum(v for k, v in ipopt_stats.items() if k.startswith("t_wall_nlp_") and isinstance(v, float))
+        n_eval = sum(v for k, v in ipopt_stats.items() if k.startswith("n_call_nlp_") and isinstance(v, int))
         message = ret if error is None else (f"{ret}: {error}" if ret else error)
-        keep = {"return_status": ret, "message": message, "iter_count": stats.get("iter_count", 0),
-                "time_evaluation": t_eval, "n_evaluations": n_eval,
-                "t_wall_total": stats.get("t_wall_total"), "transcription": tr.name,
-                "hessian": self.hessian_approximation, "n_variables": tr.n_w, "n_constraints": tr.n_g,
-                "time_setup": t_setup}
-        if res is not None and tr.n_g:
+        stats = {"return_status": ret, "message": message, "iter_count": ipopt_stats.get("iter_count", 0),
+                 "time_evaluation": t_eval, "n_evaluations": n_eval,
+                 "t_wall_total": ipopt_stats.get("t_wall_total"), "transcription": nlp.name,
+                 "hessian": self.hessian_approximation, "n_variables": nlp.n_w, "n_constraints": nlp.n_g,
+                 "time_setup": t_setup}
+        if res is not None and nlp.n_g:
             g = np.asarray(res["g"]).ravel()
-            viol = np.maximum(np.maximum(tr.lbg - g, g - tr.ubg), 0.0)
-            keep["constraint_violation"] = float(viol.max()) if viol.size else 0.0
-        keep.update({k: v for k, v in stats.items() if k.startswith(("t_wall_nlp_", "n_call_nlp_"))})
-        return tracker.solution(status, stats.get("iter_count", len(tracker.history) - 1), u_final, keep)
+            violation = np.maximum(np.maximum(nlp.lbg - g, g - nlp.ubg), 0.0)
+            stats["constraint_violation"] = float(violation.max()) if violation.size else 0.0
+        stats.update({k: v for k, v in ipopt_stats.items() if k.startswith(("t_wall_nlp_", "n_call_nlp_"))})
+        return stats
+
+
+def _keep_final_point(tracker: Tracker, problem, u_final: np.ndarray | None, status: Status) -> None:
+    """Make IPOPT's final point the tracker's best iterate when it should be, and clip to the bounds."""
+    if u_final is not None:
+        f = tracker.objective(u_final)
+        if status is Status.CONVERGED or (np.isfinite(f) and f <= tracker.best_objective):
+            # converged: the final point, projected onto the bounds and meeting the
+            # constraints, wins over an earlier iterate that was (slightly) outside them
+            tracker.best_objective, tracker.best_u = f, u_final
+    if tracker.best_u is not None and problem.u_bounds is not None:
+        tracker.best_u = np.clip(tracker.best_u, *problem.u_bounds)  # IPOPT's relaxed bounds

@@ -1,45 +1,32 @@
-"""Bookkeeping shared by the solvers: counted, timed evaluations that keep the best iterate."""
+"""Bookkeeping shared by the solvers: counted, timed evaluations that keep the best iterate.
+
+A :class:`Tracker` evaluates φ and dφ/du for a solver, counts and times every
+evaluation, remembers the best finite iterate, records the objective history,
+hands an :class:`ocp.Iterate` to the progress callbacks once per iteration,
+stops the solve at its time limit and finally builds the :class:`ocp.Solution`.
+It prints nothing: ``verbose=True`` installs a :class:`ProgressPrinter`.
+"""
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..solution import Solution, Status
+from ..solution import Iterate, Solution, Status
+from .base import StopSolve
+from .progress import ProgressPrinter
 
-
-@dataclass(frozen=True)
-class Iterate:
-    """What a progress callback receives once per iteration.
-
-    iteration : count so far.  objective : φ.  grad_norm : ‖dφ/du‖∞ (NaN if unknown).
-    time : seconds since the solve started.  time_per_evaluation : mean seconds per evaluation.
-    u : flat controls of this iterate (a copy).
-    """
-
-    iteration: int
-    objective: float
-    grad_norm: float
-    time: float
-    time_per_evaluation: float
-    u: np.ndarray
-
-
-class StopSolve(Exception):
-    """Raised inside a solver's callback to stop with a status."""
-
-    def __init__(self, status: Status):
-        super().__init__(status.message)
-        self.status = status
+__all__ = ["BufferedCall", "Evaluation", "Iterate", "Tracker"]
 
 
 class BufferedCall:
     """Call a CasADi Function (u, p) -> outputs through preallocated numpy buffers.
 
-    Passing numpy arrays to a Function converts every entry (measured ~100 ns per
-    double in and ~45 ns out, more than the compiled gradient of a 50×50 cloth);
+    Passing numpy arrays to a Function converts every entry, which costs more
+    than a compiled gradient of a large cloth (see benchmarks/README.md);
     ``Function.buffer`` reads and writes the arrays in place instead.
     Returns the outputs as new arrays.
     """
@@ -68,26 +55,56 @@ class BufferedCall:
         return [o.copy() for o in self.out]
 
 
+@dataclass(frozen=True)
+class Evaluation:
+    """One evaluation: u (n_controls,) (a copy, None before the first), φ(u) and dφ/du (n_controls,)."""
+
+    u: np.ndarray | None
+    objective: float
+    gradient: np.ndarray | None
+
+    def gradient_at(self, u: np.ndarray) -> np.ndarray | None:
+        """The gradient of this evaluation if it was made at exactly ``u``, else None."""
+        return self.gradient if self.u is not None and np.array_equal(self.u, u) else None
+
+
 class Tracker:
-    """Counts and times evaluations of φ and dφ/du and remembers the best finite iterate."""
+    """Counts and times evaluations of φ and dφ/du and remembers the best finite iterate.
+
+    Parameters
+    ----------
+    problem : the :class:`ocp.KeyframeProblem` (its ``functions`` evaluate).
+    time_limit : seconds since construction after which :meth:`record` raises
+        ``StopSolve(Status.TIME_LIMIT)``, or None.
+    callback : called with an :class:`ocp.Iterate` at every :meth:`record`, or None.
+    verbose : also print one line per record (a :class:`ProgressPrinter`, called first).
+    solver_name : ``Solution.solver`` and the label of the printed lines.
+
+    Attributes
+    ----------
+    time_evaluation, n_evaluations : wall time [s] in, and number of, :meth:`evaluate` calls.
+    best_objective, best_u, best_gradient : the finite evaluation with the lowest φ.
+    last : the latest :class:`Evaluation`.
+    history, history_time : φ and elapsed time [s] of every record.
+    n_nonfinite : evaluations that returned NaN or inf.
+    """
 
     def __init__(self, problem, time_limit=None, callback=None, verbose=False, solver_name=""):
         self.problem = problem
-        self.fg_fn = problem.functions.objective_gradient
-        self.fg_call = BufferedCall(self.fg_fn, problem.parameters)
-        self.f_fn = problem.functions.objective
-        self.p = problem.parameters
+        self.functions = problem.functions
+        self.parameters = problem.parameters
+        self._objective_gradient = BufferedCall(self.functions.objective_gradient, self.parameters)
         self.time_limit = time_limit
-        self.callback = callback
-        self.verbose = verbose
+        self.callbacks = ([ProgressPrinter(solver_name)] if verbose else []) + \
+            ([callback] if callback is not None else [])
         self.solver_name = solver_name
         self.t0 = time.perf_counter()
-        self.t_eval = 0.0
-        self.n_eval = 0
-        self.best_f = np.inf
+        self.time_evaluation = 0.0
+        self.n_evaluations = 0
+        self.best_objective = np.inf
         self.best_u = None
-        self.best_g = None
-        self.last = (None, np.nan, None)
+        self.best_gradient = None
+        self.last = Evaluation(None, math.nan, None)
         self.history = []
         self.history_time = []
         self.n_nonfinite = 0
@@ -95,71 +112,69 @@ class Tracker:
     def elapsed(self) -> float:
         return time.perf_counter() - self.t0
 
-    def fg(self, u):
+    def objective(self, u) -> float:
+        """φ(u), not counted or timed (for reporting, not for the optimiser)."""
+        return float(self.functions.objective(u, self.parameters))
+
+    def evaluate(self, u):
+        """(φ(u), dφ/du, finite): one counted, timed evaluation through the buffered Function."""
         t = time.perf_counter()
-        f, g = self.fg_call(u)
+        f, g = self._objective_gradient(u)
         f = float(f[0])
-        self.t_eval += time.perf_counter() - t
-        self.n_eval += 1
+        self.time_evaluation += time.perf_counter() - t
+        self.n_evaluations += 1
         finite = np.isfinite(f) and np.all(np.isfinite(g))
-        if finite and f < self.best_f:
-            self.best_f, self.best_u, self.best_g = f, np.array(u, float), g
+        if finite and f < self.best_objective:
+            self.best_objective, self.best_u, self.best_gradient = f, np.array(u, float), g
         if not finite:
             self.n_nonfinite += 1
-        self.last = (np.array(u, float), f, g)
+        self.last = Evaluation(np.array(u, float), f, g)
         return f, g, finite
-
-    def f(self, u):
-        t = time.perf_counter()
-        f = float(self.f_fn(u, self.p))
-        self.t_eval += time.perf_counter() - t
-        self.n_eval += 1
-        if np.isfinite(f) and f < self.best_f:
-            self.best_f, self.best_u = f, np.array(u, float)
-        return f
 
     def record(self, f, g=None, u=None):
         """One history entry (call once at the start and once per iteration)."""
         self.history.append(float(f))
         self.history_time.append(self.elapsed())
-        it = len(self.history) - 1
-        gnorm = float(np.max(np.abs(g))) if g is not None and len(g) else float("nan")
-        tpe = self.t_eval / max(self.n_eval, 1)
-        if self.verbose:
-            if it == 0:
-                print(f"{self.solver_name:>6} {'iter':>5} {'objective':>13} {'|grad|inf':>10} "
-                      f"{'time [s]':>9} {'s/eval':>9}")
-            print(f"{'':>6} {it:5d} {f:13.6e} {gnorm:10.3e} {self.elapsed():9.2f} {tpe:9.2e}",
-                  flush=True)
-        if self.callback is not None:
-            self.callback(Iterate(it, float(f), gnorm, self.elapsed(), tpe,
-                                  None if u is None else np.array(u, float)))
+        if self.callbacks:
+            gnorm = float(np.max(np.abs(g))) if g is not None and len(g) else float("nan")
+            iterate = Iterate(len(self.history) - 1, float(f), gnorm, self.elapsed(),
+                              self.time_evaluation / max(self.n_evaluations, 1),
+                              None if u is None else np.array(u, float),
+                              time_evaluation=self.time_evaluation, n_evaluations=self.n_evaluations)
+            for callback in self.callbacks:
+                callback(iterate)
         if self.time_limit is not None and self.elapsed() > self.time_limit:
             raise StopSolve(Status.TIME_LIMIT)
 
     def solution(self, status: Status, iterations: int, u_final=None, stats=None) -> Solution:
+        """The :class:`ocp.Solution` of the best iterate (else ``u_final``, else zeros)."""
         problem = self.problem
         u = self.best_u if self.best_u is not None else u_final
         if u is None:
             u = np.zeros(problem.n_controls)
         wall = self.elapsed()
         traj = problem.simulate(u, check=False)
-        f = float(self.f_fn(u, self.p))
+        f = self.objective(u)
         stats = dict(stats or {})
-        if self.n_nonfinite and self.last[0] is not None:
-            step = problem.first_nonfinite_step(self.last[0])
-            if step is not None:
-                stats["first_nonfinite_step"] = step
-                stats["message"] = (f"{stats.get('message', '')}; a trial rollout diverged at step {step} "
-                                    f"(t = {step * problem.dt:g} s): a smaller dt or an implicit "
-                                    "integrator avoids this").lstrip("; ")
-        stats.setdefault("time_evaluation", self.t_eval)
+        if self.n_nonfinite and self.last.u is not None:
+            self._explain_divergence(stats)
+        stats.setdefault("time_evaluation", self.time_evaluation)
         stats["time_optimizer"] = max(wall - stats["time_evaluation"], 0.0)
         stats["optimizer_share"] = stats["time_optimizer"] / wall if wall > 0 else 0.0
         stats["n_nonfinite"] = self.n_nonfinite
         return Solution(
             u=problem.shaped_u(u), x=traj.x, v=traj.v, objective=f,
             keyframe_errors=problem.keyframe_errors(trajectory=traj), iterations=int(iterations),
-            n_evaluations=int(stats.get("n_evaluations", self.n_eval)), wall_time=wall,
+            n_evaluations=int(stats.get("n_evaluations", self.n_evaluations)), wall_time=wall,
             status=status, history=np.array(self.history), history_time=np.array(self.history_time),
             solver=self.solver_name, stats=stats)
+
+    def _explain_divergence(self, stats: dict) -> None:
+        """Name the step at which the last (non-finite) trial rollout diverged, in ``stats``."""
+        problem = self.problem
+        step = problem.first_nonfinite_step(self.last.u)
+        if step is not None:
+            stats["first_nonfinite_step"] = step
+            stats["message"] = (f"{stats.get('message', '')}; a trial rollout diverged at step {step} "
+                                f"(t = {step * problem.dt:g} s): a smaller dt or an implicit "
+                                "integrator avoids this").lstrip("; ")
