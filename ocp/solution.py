@@ -141,7 +141,19 @@ class Solution:
         return self.status.success
 
     def summary(self) -> str:
-        errs = ", ".join(f"{e:.3g}" for e in self.keyframe_errors)
-        return (f"{self.solver}: {self.status.name} after {self.iterations} iterations "
-                f"({self.n_evaluations} evaluations, {self.wall_time:.2f} s); "
-                f"objective {self.objective:.6g}; keyframe errors [{errs}]")
+        """One line: solver, status, iterations, evaluations, wall time, φ and the keyframe errors."""
+        return summary_line(self.solver, self.status.name, self.iterations, self.n_evaluations, self.wall_time,
+                            self.objective, self.keyframe_errors)
+
+
+def outcome(objective: float, keyframe_errors) -> str:
+    """"objective φ; keyframe errors [e_1, …]": the end of every summary line."""
+    errors = ", ".join(f"{e:.3g}" for e in keyframe_errors)
+    return f"objective {objective:.6g}; keyframe errors [{errors}]"
+
+
+def summary_line(solver: str, status: str, iterations: int, n_evaluations: int, wall_time: float,
+                 objective: float, keyframe_errors) -> str:
+    """The one status-line format of a solve (:meth:`Solution.summary`, the command line)."""
+    return (f"{solver}: {status} after {iterations} iterations ({n_evaluations} evaluations, "
+            f"{wall_time:.2f} s); {outcome(objective, keyframe_errors)}")

@@ -18,6 +18,7 @@ from .._checks import suggest
 from ..export import export_result
 from ..results import Result, load_result, save_result
 from ..scenario import load_scenario, scenario_from_text
+from ..solution import outcome, summary_line
 from ..solvers import SOLVERS, available_solvers
 from .session import SolveSession, provenance, say, warn
 
@@ -182,14 +183,13 @@ def _pictures(scenario, result: Result, out: Path, stem: str, *, convergence: bo
 
 # ---------------------------------------------------------------------------- printing
 def _outcome(result: Result) -> str:
-    errors = ", ".join(f"{e:.3g}" for e in result.keyframe_errors)
-    return f"objective {result.objective:.6g}; keyframe errors [{errors}]"
+    return outcome(result.objective, result.keyframe_errors)
 
 
 def _status_line(result: Result) -> str:
     """The format of :meth:`ocp.Solution.summary`, for a result."""
-    return (f"{result.solver or 'simulation'}: {result.status} after {result.iterations} iterations "
-            f"({result.n_evaluations} evaluations, {result.wall_time:.2f} s); {_outcome(result)}")
+    return summary_line(result.solver or "simulation", result.status, result.iterations, result.n_evaluations,
+                        result.wall_time, result.objective, result.keyframe_errors)
 
 
 def _report(result: Result, path: Path, pictures: dict) -> None:

@@ -107,7 +107,7 @@ class SolveSession:
         self.solver = scenario.solver(solver_name, max_iter=max_iter, time_limit=time_limit,
                                       callback=self._on_iterate)
         # A registered solver need not declare these (see ocp.solvers.AbstractSolver).
-        if getattr(self.solver, "codegen", False):
+        if self.solver.codegen:
             scenario = scenario.with_problem(scenario.problem.compile())
         self.scenario = scenario
         self.progress = Progress(scenario.problem, label=solver_name if label is None else label, quiet=quiet,
