@@ -30,7 +30,7 @@ npz: ``x``, ``v`` (S, P, dim) [m], [m/s]; ``steps`` (S,); ``times`` (S,) frame
 times k / fps [s]; ``sim_times`` (S,) n · dt [s]; ``fps``; ``dt``; and
 ``faces`` (F, 3) for a cloth. Loads with ``allow_pickle=False``.
 
-Every file is written atomically (temporary file, then rename).
+Every file is written atomically (:func:`ocp._files.atomic_write`: temporary file, then rename).
 """
 
 from __future__ import annotations
@@ -40,11 +40,13 @@ from pathlib import Path
 import numpy as np
 
 from . import _checks
-from .results import Result, atomic_write
+from ._files import atomic_write
+from .results import Result
 
 __all__ = ["FORMATS", "frame_steps", "frame_positions", "write_pc2", "write_mdd",
            "write_obj_sequence", "write_npz", "export_result"]
 
+#: The formats :func:`export_result` writes (the CLI's ``export --format`` choices).
 FORMATS = ("pc2", "mdd", "obj", "npz")
 
 
@@ -137,9 +139,9 @@ def write_npz(path, x, v=None, *, dt: float, fps: float, steps_per_frame: int = 
 
 
 def export_result(result: Result, format: str, out, *, fps: float | None = None,
-           steps_per_frame: int | None = None, start_frame: float | None = None,
-           name: str | None = None) -> list[Path]:
-    """Export a :class:`ocp.results.Result` in ``format`` (pc2, mdd, obj, npz) into folder ``out``.
+                  steps_per_frame: int | None = None, start_frame: float | None = None,
+                  name: str | None = None) -> list[Path]:
+    """Export a :class:`ocp.results.Result` in ``format`` (one of :data:`FORMATS`) into folder ``out``.
 
     fps, steps_per_frame, start_frame : default to the scenario's ``[output]`` settings.
     name : file stem; default the scenario name. Returns the written paths.

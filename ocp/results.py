@@ -20,57 +20,34 @@ frame settings. A copy of the JSON is written next to the npz as
 ``NAME.json`` for people and other tools; the npz is the authority.
 
 Nothing is pickled: files load with ``numpy.load(..., allow_pickle=False)``.
-Every write is atomic (a temporary file in the same folder, then
-``os.replace``), so an interrupted write never leaves a broken file behind.
+Every write is atomic (:func:`ocp._files.atomic_write`: a temporary file in the
+same folder, then ``os.replace``), so an interrupted write never leaves a
+broken file behind.
+
+A :class:`Result` needs no scenario: :meth:`Result.from_solution` and
+:meth:`Result.from_controls` take the scenario's record as plain ``metadata``.
 """
 
 from __future__ import annotations
 
-import contextlib
 import datetime as _dt
 import hashlib
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Result", "save_result", "load_result", "atomic_write", "FORMAT_VERSION"]
+from . import _checks
+from ._files import atomic_write, to_json
+
+__all__ = ["Result", "save_result", "load_result", "FORMAT_VERSION"]
 
 FORMAT = "keyframe-ocp-result"
 FORMAT_VERSION = 1
 _ARRAYS = ("u", "x", "v", "keyframe_errors", "history", "history_time", "faces")
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-@contextlib.contextmanager
-def atomic_write(path, mode: str = "wb"):
-    """Open a temporary file next to ``path``; on success fsync it and rename it onto ``path``.
-
-    On any exception (including KeyboardInterrupt) the temporary file is removed
-    and ``path`` is left as it was.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.chmod(tmp, 0o666 & ~_umask())
-        with os.fdopen(fd, mode) as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+#: The keys of a result's ``metadata`` argument (what ``Scenario.record()`` returns).
+METADATA_KEYS = ("scenario", "output")
 
 
 @dataclass(frozen=True, eq=False)
@@ -92,8 +69,9 @@ class Result:
     iterations, n_evaluations : counts over all sessions (a resumed solve adds up).
     wall_time : seconds over all sessions.
     stats : the solver's statistics (JSON values only).
-    scenario : {"name", "text" (the TOML source), "path", "smoke", "data" (resolved tables)}.
-    output : {"fps", "steps_per_frame", "start_frame"}.
+    scenario : {"name", "text" (the TOML source), "path", "smoke", "data" (resolved tables)},
+        or {} for a result not made from a scenario.
+    output : {"fps", "steps_per_frame", "start_frame"}, or {}.
     faces : (n_faces, 3) triangles for a mesh model, else None.
     sessions : one entry per solve that contributed (solver, status, iterations, wall_time).
     created : ISO time of writing.
@@ -129,62 +107,45 @@ class Result:
         return self.status != "RUNNING"
 
     @classmethod
-    def from_solution(cls, scenario, solution, previous: "Result | None" = None) -> "Result":
-        """A result from an :class:`ocp.Solution` of ``scenario.problem``.
+    def from_solution(cls, solution, *, dt: float, metadata: dict | None = None, faces=None,
+                      previous: Result | None = None) -> Result:
+        """A result from an :class:`ocp.Solution`.
 
+        dt : the problem's step size [s].
+        metadata : {"scenario": {...}, "output": {...}}, what the result keeps of its
+            scenario (``Scenario.record()``); None for a result made from a script.
+        faces : (n_faces, 3) triangles of a mesh model, else None.
         previous : the result this solve was warm-started from; its history,
-        counts and sessions are prepended.
+            counts and sessions are prepended.
         """
         session = {"solver": solution.solver, "status": solution.status.name,
                    "iterations": int(solution.iterations), "wall_time": float(solution.wall_time)}
-        history = np.asarray(solution.history, float)
-        history_time = np.asarray(solution.history_time, float)
-        iterations, n_eval, wall = int(solution.iterations), int(solution.n_evaluations), float(solution.wall_time)
-        sessions = (session,)
-        if previous is not None:
-            t0 = previous.history_time[-1] if previous.history_time.size else 0.0
-            history = np.concatenate([previous.history, history[1:]])
-            history_time = np.concatenate([previous.history_time, t0 + history_time[1:]])
-            iterations += previous.iterations
-            n_eval += previous.n_evaluations
-            wall += previous.wall_time
-            sessions = tuple(previous.sessions) + sessions
+        merged = _merge_previous(previous, solution.history, solution.history_time, (session,),
+                                 iterations=int(solution.iterations), n_evaluations=int(solution.n_evaluations),
+                                 wall_time=float(solution.wall_time))
         return cls(u=np.asarray(solution.u, float), x=np.asarray(solution.x, float),
-                   v=np.asarray(solution.v, float), dt=float(scenario.problem.dt),
+                   v=np.asarray(solution.v, float), dt=_checks.real("dt", dt, positive=True),
                    objective=float(solution.objective),
                    keyframe_errors=np.asarray(solution.keyframe_errors, float),
-                   history=history, history_time=history_time, status=solution.status.name,
-                   solver=solution.solver, iterations=iterations, n_evaluations=n_eval,
-                   wall_time=wall, stats=_json_clean(solution.stats),
-                   scenario=scenario_record(scenario), output=output_record(scenario),
-                   faces=scenario.faces, sessions=sessions)
+                   status=solution.status.name, solver=solution.solver, stats=to_json(solution.stats),
+                   faces=faces, **_records(metadata), **merged)
 
     @classmethod
-    def from_controls(cls, scenario, u, *, status: str = "SIMULATED", solver: str = "",
+    def from_controls(cls, problem, u, *, status: str = "SIMULATED", solver: str = "",
                       history=(), history_time=(), iterations: int = 0, n_evaluations: int = 0,
-                      wall_time: float = 0.0, stats=None, previous: "Result | None" = None) -> "Result":
-        """A result from controls alone: simulate ``scenario.problem`` under u (zeros if None)."""
-        problem = scenario.problem
+                      wall_time: float = 0.0, stats=None, metadata: dict | None = None, faces=None,
+                      previous: Result | None = None) -> Result:
+        """A result from controls alone: simulate the :class:`ocp.KeyframeProblem` under u (zeros if None).
+
+        metadata, faces, previous : as for :meth:`from_solution`.
+        """
         u = problem.shaped_u(u)
         traj = problem.simulate(u)
-        history = np.asarray(history, float)
-        history_time = np.asarray(history_time, float)
-        sessions = ()
-        if previous is not None:
-            t0 = previous.history_time[-1] if previous.history_time.size else 0.0
-            history = np.concatenate([previous.history, history[1:]])
-            history_time = np.concatenate([previous.history_time, t0 + history_time[1:]])
-            iterations += previous.iterations
-            n_evaluations += previous.n_evaluations
-            wall_time += previous.wall_time
-            sessions = tuple(previous.sessions)
+        merged = _merge_previous(previous, history, history_time, (), iterations=iterations,
+                                 n_evaluations=n_evaluations, wall_time=wall_time)
         return cls(u=u, x=traj.x, v=traj.v, dt=float(problem.dt), objective=problem.objective(u),
-                   keyframe_errors=problem.keyframe_errors(trajectory=traj), history=history,
-                   history_time=history_time, status=status, solver=solver,
-                   iterations=int(iterations), n_evaluations=int(n_evaluations),
-                   wall_time=float(wall_time), stats=_json_clean(stats or {}),
-                   scenario=scenario_record(scenario), output=output_record(scenario),
-                   faces=scenario.faces, sessions=sessions)
+                   keyframe_errors=problem.keyframe_errors(trajectory=traj), status=status, solver=solver,
+                   stats=to_json(stats or {}), faces=faces, **_records(metadata), **merged)
 
     def metadata(self) -> dict:
         """The JSON document (without the checksum)."""
@@ -195,8 +156,8 @@ class Result:
             "objective": self.objective, "status": self.status, "solver": self.solver,
             "iterations": self.iterations, "n_evaluations": self.n_evaluations,
             "wall_time": self.wall_time, "keyframe_errors": [float(e) for e in self.keyframe_errors],
-            "stats": _json_clean(self.stats), "scenario": _json_clean(self.scenario),
-            "output": _json_clean(self.output), "sessions": _json_clean(list(self.sessions)),
+            "stats": to_json(self.stats), "scenario": to_json(self.scenario),
+            "output": to_json(self.output), "sessions": to_json(list(self.sessions)),
         }
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -207,40 +168,37 @@ class Result:
         return {k: np.ascontiguousarray(v) for k, v in out.items()}
 
 
-def scenario_record(scenario) -> dict:
-    """What a result keeps of its scenario: enough to rebuild the exact problem."""
-    return {"name": scenario.name, "text": scenario.text,
-            "path": None if scenario.path is None else str(scenario.path),
-            "smoke": bool(scenario.smoke), "data": scenario.data}
+def _records(metadata: dict | None) -> dict:
+    """The ``scenario`` and ``output`` fields from a ``metadata`` argument ({} for what is missing)."""
+    if metadata is None:
+        return {"scenario": {}, "output": {}}
+    if not isinstance(metadata, dict) or not set(metadata) <= set(METADATA_KEYS):
+        keys = sorted(metadata) if isinstance(metadata, dict) else type(metadata).__name__
+        raise ValueError(f"metadata must be a dict with keys among {list(METADATA_KEYS)} "
+                         f"(as Scenario.record() returns), got {keys}")
+    return {key: dict(metadata.get(key) or {}) for key in METADATA_KEYS}
 
 
-def output_record(scenario) -> dict:
-    o = scenario.output
-    return {"fps": o.fps, "steps_per_frame": o.steps_per_frame, "start_frame": o.start_frame}
+def _merge_previous(previous: Result | None, history, history_time, sessions: tuple, *,
+                    iterations: int, n_evaluations: int, wall_time: float) -> dict:
+    """The history, counts and sessions of a result that continues ``previous`` (or starts afresh).
 
-
-def _json_clean(value):
-    """Recursively turn numpy scalars/arrays into JSON values; drop what JSON cannot hold."""
-    if isinstance(value, dict):
-        items = ((str(k), _json_clean(v)) for k, v in value.items())
-        return {k: v for k, v in items if v is not _DROP}
-    if isinstance(value, (list, tuple)):
-        return [v for v in map(_json_clean, value) if v is not _DROP]
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        v = float(value)
-        return v if np.isfinite(v) else repr(v)
-    if isinstance(value, str) or value is None:
-        return value
-    if isinstance(value, np.ndarray) and value.size <= 64:
-        return _json_clean(value.tolist())
-    return _DROP
-
-
-_DROP = object()
+    history, history_time : this session's (n,) objective and wall time [s], both
+    starting at the warm start; after ``previous`` the first entry (its last) is
+    dropped and the times are shifted to follow on. Counts and wall time add up.
+    """
+    history = np.asarray(history, float)
+    history_time = np.asarray(history_time, float)
+    if previous is not None:
+        t0 = previous.history_time[-1] if previous.history_time.size else 0.0
+        history = np.concatenate([previous.history, history[1:]])
+        history_time = np.concatenate([previous.history_time, t0 + history_time[1:]])
+        iterations += previous.iterations
+        n_evaluations += previous.n_evaluations
+        wall_time += previous.wall_time
+        sessions = tuple(previous.sessions) + tuple(sessions)
+    return {"history": history, "history_time": history_time, "sessions": tuple(sessions),
+            "iterations": int(iterations), "n_evaluations": int(n_evaluations), "wall_time": float(wall_time)}
 
 
 def checksum(arrays: dict[str, np.ndarray]) -> str:
@@ -263,7 +221,7 @@ def save_result(result: Result, path) -> Path:
     path = Path(path)
     if path.suffix != ".npz":
         path = path.with_name(path.name + ".npz")
-    result = replace(result, created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
+    result = replace(result, created=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"))
     arrays = result.arrays()
     meta = result.metadata()
     meta["checksum"] = checksum(arrays)

@@ -7,8 +7,8 @@ with v_{n+1} = v_n + dt u_n/m and x_{n+1} = x_n + dt v_{n+1},
     x_k = x_0 + k dt v_0 + (dt²/m) Σ_{n<k} (k − n) u_n
 
 so every keyframe residual is r = A u + b, and φ = ½‖W r‖² + ½ α ‖u‖² is
-minimised by (Aᵀ W² A + α I) u* = −Aᵀ W² b. The matrix A is assembled here
-from these formulas, independently of the library's rollout.
+minimised by (Aᵀ W² A + α I) u* = −Aᵀ W² b. The matrix A is assembled from
+these formulas in tests/helpers.py (``lq``), independently of the library's rollout.
 """
 
 from __future__ import annotations
@@ -16,49 +16,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import models
+import helpers
 import ocp
 
-N, DT, ALPHA = 12, 0.1, 1e-2
-
-
-def closed_form(masses, x0, v0, keyframes):
-    n, d = x0.shape
-    rows, rhs, weights = [], [], []
-    for kf in keyframes:
-        k = kf.step
-        for part in ("x", "v"):
-            target = getattr(kf, part)
-            if target is None:
-                continue
-            sel = np.arange(n) if kf.particles is None else np.asarray(kf.particles)
-            for a, i in enumerate(sel):
-                for c in range(d):
-                    row = np.zeros((N, n, d))
-                    for step in range(k):
-                        row[step, i, c] = (DT**2 * (k - step) if part == "x" else DT) / masses[i]
-                    free = x0[i, c] + k * DT * v0[i, c] if part == "x" else v0[i, c]
-                    rows.append(row.ravel())
-                    rhs.append(free - target[a, c])
-                    weights.append(kf.weight**2)
-    A, b, W2 = np.array(rows), np.array(rhs), np.diag(weights)
-    H = A.T @ W2 @ A + ALPHA * np.eye(A.shape[1])
-    u = np.linalg.solve(H, -A.T @ W2 @ b)
-    phi = 0.5 * np.sum(np.array(weights) * (A @ u + b) ** 2) + 0.5 * ALPHA * u @ u
-    return u.reshape(N, n, d), phi
+N = helpers.LQ_STEPS
 
 
 @pytest.fixture(scope="module")
 def lq():
-    rng = np.random.default_rng(7)
-    masses = np.array([1.0, 2.5])
-    model = models.FreeParticles(2, 2, mass=masses)
-    x0, v0 = rng.normal(size=(2, 2)), rng.normal(size=(2, 2))
-    kfs = [ocp.StateKeyframe(5, x=rng.normal(size=(2, 2)), weight=3.0),
-           ocp.StateKeyframe(N, x=rng.normal(size=(1, 2)), v=np.zeros((1, 2)), particles=[1], weight=2.0)]
-    problem = ocp.KeyframeProblem(model, x0, v0, N, DT, kfs, alpha=ALPHA)
-    u_star, phi_star = closed_form(masses, x0, v0, kfs)
-    return problem, u_star, phi_star
+    return helpers.lq()
 
 
 def test_objective_matches_closed_form_at_its_optimum(lq):

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import helpers
 import models
 import ocp
 from ocp import codegen
@@ -50,17 +51,11 @@ def flock_problem(target_offset=1.0, n_agents=6, n_steps=15, alpha=1e-3, weight=
 
 
 def free_problem():
-    model = models.FreeParticles(4, dim=3, gravity=(0, 0, -9.81), drag=0.1)
-    rng = np.random.default_rng(3)
-    x0, v0 = rng.normal(size=(4, 3)), rng.normal(size=(4, 3))
-    return ocp.KeyframeProblem(model, x0, v0, 12, 0.1, [ocp.StateKeyframe(step=12, x=x0 + 1, v=v0)],
-                               alpha=1e-2)
+    return helpers.free_particles(3)
 
 
 def cloth_problem(**params):
-    model = models.Cloth.grid(3, 3, **params)
-    x0, v0 = model.initial_state()
-    return ocp.KeyframeProblem(model, x0, v0, 10, 0.01, [ocp.StateKeyframe(step=10, x=x0 + 0.1)], alpha=1e-6)
+    return helpers.cloth(3, 10, **params)
 
 
 def codegen_functions():

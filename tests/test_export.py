@@ -92,13 +92,14 @@ def read_obj(path: Path):
 def flock_result():
     s = scenario_from_text(FLOCK, smoke=False)
     rng = np.random.default_rng(1)
-    return ocp.Result.from_controls(s, 0.3 * rng.normal(size=s.problem.u_shape))
+    return ocp.Result.from_controls(s.problem, 0.3 * rng.normal(size=s.problem.u_shape), metadata=s.record(),
+                                    faces=s.faces)
 
 
 @pytest.fixture(scope="module")
 def cloth_result():
     s = scenario_from_text(CLOTH, smoke=False)
-    return ocp.Result.from_controls(s, None)
+    return ocp.Result.from_controls(s.problem, None, metadata=s.record(), faces=s.faces)
 
 
 def _frames(x, spf):

@@ -20,27 +20,8 @@ import pytest
 
 import models
 import ocp
-
-
-class LogSpring:
-    """A one-particle model whose force −k·log(1 + x) is NaN for x < −1.
-
-    Meets the model protocol. Large controls push the particle past x = −1, so
-    a line search that overshoots meets NaN: the case "NaN inside a line search".
-    """
-
-    n_particles, dim, n_state = 1, 1, 2
-    masses = np.ones(1)
-
-    def step_function(self, dt):
-        q, u = ca.MX.sym("q", 2), ca.MX.sym("u", 1)
-        v = q[1] + dt * (-3.0 * ca.log(1 + q[0]) + u)
-        return ca.Function("f", [q, u], [ca.vertcat(q[0] + dt * v, v)], ["q", "u"], ["q_next"])
-
-
-def log_spring_problem(target=-0.9):
-    return ocp.KeyframeProblem(LogSpring(), [[0.0]], [[0.0]], 20, 0.1,
-                               [ocp.StateKeyframe(20, x=[[target]], weight=10.0)], alpha=1e-6)
+from helpers import log_spring as log_spring_problem
+from helpers import slow_flock as slow_problem
 
 
 @pytest.mark.parametrize("solver", [ocp.LBFGS(codegen=False, max_iter=300), ocp.Ipopt(codegen=False, max_iter=300)],
@@ -86,15 +67,6 @@ def test_iteration_limit_returns_the_best_iterate(solver):
     assert sol.status is ocp.Status.MAX_ITERATIONS
     assert sol.iterations == 3
     assert np.isfinite(sol.objective) and sol.objective < problem.objective(None)
-
-
-def slow_problem():
-    """A problem that takes many seconds to converge (space wander makes it nonconvex)."""
-    flock = models.Flock(30, seed=4, wander="space")
-    x0, v0 = flock.initial_state()
-    square = np.array([[3.0, 3.0], [6.0, 3.0], [6.0, 6.0], [3.0, 6.0]])
-    return ocp.KeyframeProblem(flock, x0, v0, 80, 0.1, [ocp.CenterOfMassKeyframe(40, [2.0, 4.0]),
-                                                        ocp.ShapeKeyframe(80, square, fill=0.5)])
 
 
 @pytest.mark.parametrize("solver", [ocp.LBFGS(codegen=False, time_limit=1.0, max_iter=100000, gtol=0, ftol=0),

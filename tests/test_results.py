@@ -11,6 +11,7 @@ import pytest
 
 import ocp
 from ocp import results
+from ocp._files import atomic_write, to_json
 from ocp.scenario import scenario_from_text
 
 TEXT = """\
@@ -43,8 +44,13 @@ def solution(scenario):
     return ocp.solve(scenario.problem, scenario.solver())
 
 
+def _from_solution(scenario, solution, previous=None):
+    return ocp.Result.from_solution(solution, dt=scenario.problem.dt, metadata=scenario.record(),
+                                    faces=scenario.faces, previous=previous)
+
+
 def test_round_trip(tmp_path, scenario, solution):
-    r = ocp.Result.from_solution(scenario, solution)
+    r = _from_solution(scenario, solution)
     path = ocp.save_result(r, tmp_path / "result")
     assert path == tmp_path / "result.npz" and path.exists()
     back = ocp.load_result(path)
@@ -65,7 +71,7 @@ def test_round_trip(tmp_path, scenario, solution):
 
 
 def test_file_holds_no_pickle_and_json_metadata(tmp_path, scenario, solution):
-    path = ocp.save_result(ocp.Result.from_solution(scenario, solution), tmp_path / "r.npz")
+    path = ocp.save_result(_from_solution(scenario, solution), tmp_path / "r.npz")
     with np.load(path, allow_pickle=False) as data:
         kinds = {k: data[k].dtype.kind for k in data.files}
         meta = json.loads(str(data["metadata"]))
@@ -86,7 +92,7 @@ def _rewrite(path: Path, change):
 
 
 def test_damaged_array_is_detected(tmp_path, scenario, solution):
-    path = ocp.save_result(ocp.Result.from_solution(scenario, solution), tmp_path / "r.npz")
+    path = ocp.save_result(_from_solution(scenario, solution), tmp_path / "r.npz")
 
     def flip(arrays):
         arrays["u"] = arrays["u"].copy()
@@ -98,7 +104,7 @@ def test_damaged_array_is_detected(tmp_path, scenario, solution):
 
 
 def test_newer_version_and_foreign_files_are_refused(tmp_path, scenario, solution):
-    path = ocp.save_result(ocp.Result.from_solution(scenario, solution), tmp_path / "r.npz")
+    path = ocp.save_result(_from_solution(scenario, solution), tmp_path / "r.npz")
 
     def bump(arrays):
         meta = json.loads(str(arrays["metadata"]))
@@ -132,18 +138,18 @@ def test_atomic_write_keeps_old_file_on_failure(tmp_path):
     target.write_bytes(b"old")
     for exc in (RuntimeError("disk full"), KeyboardInterrupt()):
         with pytest.raises(type(exc)):
-            with results.atomic_write(target) as f:
+            with atomic_write(target) as f:
                 f.write(b"partial new content")
                 raise exc
         assert target.read_bytes() == b"old"
         assert sorted(p.name for p in tmp_path.iterdir()) == ["f.bin"]  # no temporary left
-    with results.atomic_write(target) as f:
+    with atomic_write(target) as f:
         f.write(b"new")
     assert target.read_bytes() == b"new"
 
 
 def test_interrupted_save_leaves_previous_result(tmp_path, scenario, solution, monkeypatch):
-    r = ocp.Result.from_solution(scenario, solution)
+    r = _from_solution(scenario, solution)
     path = ocp.save_result(r, tmp_path / "r.npz")
     before = path.read_bytes()
 
@@ -158,9 +164,9 @@ def test_interrupted_save_leaves_previous_result(tmp_path, scenario, solution, m
 
 
 def test_resumed_result_adds_up(scenario, solution):
-    first = ocp.Result.from_solution(scenario, solution)
+    first = _from_solution(scenario, solution)
     again = ocp.solve(scenario.problem, scenario.solver(max_iter=3), u0=first.u)
-    both = ocp.Result.from_solution(scenario, again, previous=first)
+    both = _from_solution(scenario, again, previous=first)
     assert both.iterations == first.iterations + again.iterations
     assert both.history.size == first.history.size + again.history.size - 1
     assert np.all(np.diff(both.history_time) >= 0)
@@ -169,7 +175,7 @@ def test_resumed_result_adds_up(scenario, solution):
 
 
 def test_from_controls_simulates(scenario):
-    r = ocp.Result.from_controls(scenario, None)
+    r = ocp.Result.from_controls(scenario.problem, None, metadata=scenario.record(), faces=scenario.faces)
     assert r.status == "SIMULATED" and r.iterations == 0
     np.testing.assert_array_equal(r.u, np.zeros(scenario.problem.u_shape))
     np.testing.assert_allclose(r.x, scenario.problem.simulate().x)
@@ -177,7 +183,7 @@ def test_from_controls_simulates(scenario):
 
 
 def test_json_clean_handles_numpy_and_nonfinite():
-    clean = results._json_clean({"a": np.float32(1.5), "b": np.int64(3), "c": np.array([1, 2]),
-                                 "d": float("inf"), "e": object(), "f": (np.bool_(True),)})
+    clean = to_json({"a": np.float32(1.5), "b": np.int64(3), "c": np.array([1, 2]),
+                     "d": float("inf"), "e": object(), "f": (np.bool_(True),)})
     assert clean == {"a": 1.5, "b": 3, "c": [1, 2], "d": "inf", "f": [True]}
     json.dumps(clean, allow_nan=False)
