@@ -18,8 +18,8 @@ before importing this module to pin XLA's threads.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import jax
 

@@ -144,9 +144,9 @@ def main(smoke: bool = False, out: str | Path = "out/coarse_to_fine", solver=Non
 
     t_before = t_coarse + t_transfer
     rows = [("run", "iterations", "wall [s]", "φ start", "φ end", "keyframe errors [m, m/s]")]
-    for label, sol, wall in (("coarse %d×%d, %d steps" % (n_c, n_c, N_c), coarse_sol, t_coarse),
-                             ("fine %d×%d, %d steps, warm" % (n_f, n_f, N_f), warm, t_warm),
-                             ("fine %d×%d, %d steps, cold" % (n_f, n_f, N_f), cold, t_cold)):
+    for label, sol, wall in ((f"coarse {n_c}×{n_c}, {N_c} steps", coarse_sol, t_coarse),
+                             (f"fine {n_f}×{n_f}, {N_f} steps, warm", warm, t_warm),
+                             (f"fine {n_f}×{n_f}, {N_f} steps, cold", cold, t_cold)):
         rows.append((label, str(sol.iterations), f"{wall:.1f}", f"{sol.history[0]:.4g}", f"{sol.objective:.4g}",
                      " ".join(f"{e:.3f}" for e in sol.keyframe_errors)))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]

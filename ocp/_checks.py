@@ -1,4 +1,7 @@
-"""Boundary validation for :mod:`ocp`: the one implementation is :mod:`models._checks` (errors name the field and the fix)."""
+"""Boundary validation for :mod:`ocp` (errors name the field and the fix).
+
+The one implementation is :mod:`models._checks`; ``ocp`` may import from ``models``, never the reverse.
+"""
 
 from models._checks import array, float_array, indices, integer, is_int, real, suggest, vector
 

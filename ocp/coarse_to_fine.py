@@ -28,8 +28,8 @@ The transfer T works on forces, so it applies to any pair of control maps:
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 

@@ -131,15 +131,15 @@ class KeyframeProblem:
         self.keyframes = keyframes
         self.u_shape = tuple(self.controls.shape(self.n_steps, n, d))
         self.n_controls = int(np.prod(self.u_shape))
-        self.u_bounds = self._bounds(u_bounds)
+        self.u_bounds = _box_bounds(u_bounds, self.u_shape, self.n_controls)
         self.force_limit = (None if force_limit is None
                             else _checks.real("force_limit", force_limit, positive=True))
         targets = [kf.target_vector(model) for kf in keyframes]
         self.layout = ParameterLayout(model.n_state, tuple(t.size for t in targets))
         self.parameters = self.layout.pack(pack_state(self.x0, self.v0), self.alpha,
                                            [kf.weight for kf in keyframes], targets)
-        self.exogenous = self._exogenous()
-        self._warn_if_unstable()
+        self.exogenous = _exogenous_forces(model, self.n_steps, self.dt)
+        _warn_if_unstable(model, self.dt)
         self._build()
         self._frozen = True
 
@@ -150,54 +150,6 @@ class KeyframeProblem:
         object.__setattr__(self, name, value)
 
     # ------------------------------------------------------------------ construction
-    def _exogenous(self) -> np.ndarray | None:
-        """The model's time-only forces e_n as a (n_particles*dim, n_steps) array, or None."""
-        make = getattr(self.model, "exogenous_forces", None)
-        if not callable(make):
-            return None
-        n, d = self.model.n_particles, self.model.dim
-        e = np.asarray(make(self.n_steps, self.dt), dtype=float)
-        if e.shape != (self.n_steps, n, d) or not np.all(np.isfinite(e)):
-            raise ValueError(f"model.exogenous_forces(n_steps, dt) must return finite values of shape "
-                             f"{(self.n_steps, n, d)}, got {e.shape}")
-        return e.reshape(self.n_steps, n * d).T.copy() if np.any(e) else None
-
-    def _warn_if_unstable(self):
-        estimate = getattr(self.model, "max_stable_dt", None)
-        if not callable(estimate):
-            return
-        dt_max = float(estimate())
-        if self.dt > dt_max:
-            warnings.warn(StabilityWarning(
-                f"dt = {self.dt:g} s exceeds {type(self.model).__name__}.max_stable_dt() = {dt_max:.3g} s, "
-                "the estimated stability limit of explicit integration for its stiffest force: the "
-                f"rollout will likely diverge. Use dt <= {dt_max:.3g} s, softer forces, or an implicit "
-                "integrator where the model has one (e.g. models.Cloth(integrator='implicit_euler'))."),
-                stacklevel=3)
-
-    def _bounds(self, u_bounds):
-        if u_bounds is None:
-            return None
-        if not isinstance(u_bounds, (tuple, list)) or len(u_bounds) != 2:
-            raise ValueError("u_bounds must be None or a pair (lower, upper)")
-        bounds = []
-        for name, b in zip(("lower", "upper"), u_bounds):
-            arr = np.asarray(b, dtype=float)
-            if arr.size == self.n_controls:
-                arr = arr.reshape(self.u_shape)
-            try:
-                bounds.append(np.broadcast_to(arr, self.u_shape).ravel().copy())
-            except ValueError:
-                raise ValueError(f"u_bounds {name} has shape {arr.shape}; give a scalar or an array "
-                                 f"that broadcasts to u's shape {self.u_shape}") from None
-        lo, hi = bounds
-        for name, b in (("lower", lo), ("upper", hi)):
-            if np.any(np.isnan(b)):
-                raise ValueError(f"u_bounds {name} contains NaN; use ±inf for no bound")
-        if np.any(lo > hi):
-            raise ValueError("u_bounds lower exceeds upper somewhere; give lower <= upper")
-        return lo, hi
-
     def _build(self):
         model, N = self.model, self.n_steps
         step = model.step_function(self.dt)
@@ -280,22 +232,11 @@ class KeyframeProblem:
         :class:`ocp.DivergenceError` naming the first bad step.
         """
         Q = np.asarray(self.functions.simulate(self.flat_u(u), self.parameters)).T
-        if check:
-            self._check_finite(Q)
+        error = _divergence(Q, self.model, self.dt) if check else None
+        if error is not None:
+            raise error
         x, v = unpack_state(Q, self.model.n_particles, self.model.dim)
         return Trajectory(x.copy(), v.copy(), self.dt)
-
-    def _check_finite(self, Q):
-        bad = ~np.all(np.isfinite(Q), axis=1)
-        if bad.any():
-            n = int(np.argmax(bad))
-            estimate = getattr(self.model, "max_stable_dt", None)
-            hint = (f" (the model's stability estimate is dt <= {float(estimate()):.3g} s)"
-                    if callable(estimate) else "")
-            raise DivergenceError(
-                f"the rollout diverged: state q_{n} at step {n} (t = {n * self.dt:g} s) is NaN or inf. "
-                f"Use a smaller dt than {self.dt:g} s{hint}, or an implicit integrator "
-                "(models.Cloth(integrator='implicit_euler')), or smaller controls.", n)
 
     def first_nonfinite_step(self, u) -> int | None:
         """The first step n whose state is NaN or inf under u, or None if the rollout is finite."""
@@ -353,3 +294,73 @@ class KeyframeProblem:
         return (f"KeyframeProblem({type(m).__name__}: {m.n_particles} particles in {m.dim}-D, "
                 f"n_steps={self.n_steps}, dt={self.dt}, {len(self.keyframes)} keyframes, "
                 f"alpha={self.alpha}, n_controls={self.n_controls})")
+
+
+# ---------------------------------------------------------------------------- checks at construction
+def _exogenous_forces(model, n_steps: int, dt: float) -> np.ndarray | None:
+    """The model's time-only forces e_n as a (n_particles*dim, n_steps) array, or None."""
+    make = getattr(model, "exogenous_forces", None)  # optional part of the model protocol
+    if not callable(make):
+        return None
+    n, d = model.n_particles, model.dim
+    e = np.asarray(make(n_steps, dt), dtype=float)
+    if e.shape != (n_steps, n, d) or not np.all(np.isfinite(e)):
+        raise ValueError(f"model.exogenous_forces(n_steps, dt) must return finite values of shape "
+                         f"{(n_steps, n, d)}, got {e.shape}")
+    return e.reshape(n_steps, n * d).T.copy() if np.any(e) else None
+
+
+def _stability_limit(model) -> float | None:
+    """The model's explicit-integration limit on dt [s] (``max_stable_dt``, optional), or None."""
+    estimate = getattr(model, "max_stable_dt", None)  # optional part of the model protocol
+    return float(estimate()) if callable(estimate) else None
+
+
+def _warn_if_unstable(model, dt: float) -> None:
+    dt_max = _stability_limit(model)
+    if dt_max is not None and dt > dt_max:
+        warnings.warn(StabilityWarning(
+            f"dt = {dt:g} s exceeds {type(model).__name__}.max_stable_dt() = {dt_max:.3g} s, "
+            "the estimated stability limit of explicit integration for its stiffest force: the "
+            f"rollout will likely diverge. Use dt <= {dt_max:.3g} s, softer forces, or an implicit "
+            "integrator where the model has one (e.g. models.Cloth(integrator='implicit_euler'))."),
+            stacklevel=3)
+
+
+def _box_bounds(u_bounds, u_shape: tuple, n_controls: int):
+    """(lower, upper), each flat (n_controls,), from None or a pair of scalars/arrays broadcast to u_shape."""
+    if u_bounds is None:
+        return None
+    if not isinstance(u_bounds, (tuple, list)) or len(u_bounds) != 2:
+        raise ValueError("u_bounds must be None or a pair (lower, upper)")
+    bounds = []
+    for name, b in zip(("lower", "upper"), u_bounds):
+        arr = np.asarray(b, dtype=float)
+        if arr.size == n_controls:
+            arr = arr.reshape(u_shape)
+        try:
+            bounds.append(np.broadcast_to(arr, u_shape).ravel().copy())
+        except ValueError:
+            raise ValueError(f"u_bounds {name} has shape {arr.shape}; give a scalar or an array "
+                             f"that broadcasts to u's shape {u_shape}") from None
+    lo, hi = bounds
+    for name, b in (("lower", lo), ("upper", hi)):
+        if np.any(np.isnan(b)):
+            raise ValueError(f"u_bounds {name} contains NaN; use ±inf for no bound")
+    if np.any(lo > hi):
+        raise ValueError("u_bounds lower exceeds upper somewhere; give lower <= upper")
+    return lo, hi
+
+
+def _divergence(Q: np.ndarray, model, dt: float) -> DivergenceError | None:
+    """The error naming the first non-finite state of Q (N+1, n_state), or None if Q is finite."""
+    bad = ~np.all(np.isfinite(Q), axis=1)
+    if not bad.any():
+        return None
+    n = int(np.argmax(bad))
+    dt_max = _stability_limit(model)
+    hint = f" (the model's stability estimate is dt <= {dt_max:.3g} s)" if dt_max is not None else ""
+    return DivergenceError(
+        f"the rollout diverged: state q_{n} at step {n} (t = {n * dt:g} s) is NaN or inf. "
+        f"Use a smaller dt than {dt:g} s{hint}, or an implicit integrator "
+        "(models.Cloth(integrator='implicit_euler')), or smaller controls.", n)

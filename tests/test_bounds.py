@@ -12,14 +12,14 @@ must find it. Optimality is checked by the KKT conditions themselves:
 
 from __future__ import annotations
 
+import helpers
 import numpy as np
 import pytest
 import scipy.optimize
-
-import ocp
-import helpers
 from helpers import CONTROL_MAPS as MAPS
 from helpers import quadratic_optimum
+
+import ocp
 
 N, DIM = 12, 2
 

@@ -270,7 +270,7 @@ def test_ctrl_c_saves_the_best_iterate(tmp_path, solver):
     periodic = None
     try:
         while time.monotonic() < deadline and proc.poll() is None:
-            iterations = [l for l in lines if l.startswith(f"[{solver}]") and l.split()[1][0].isdigit()]
+            iterations = [line for line in lines if line.startswith(f"[{solver}]") and line.split()[1][0].isdigit()]
             if len(iterations) >= 5 and result_path.exists():
                 periodic = ocp.load_result(result_path)
                 break

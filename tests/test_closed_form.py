@@ -13,10 +13,10 @@ these formulas in tests/helpers.py (``lq``), independently of the library's roll
 
 from __future__ import annotations
 
+import helpers
 import numpy as np
 import pytest
 
-import helpers
 import ocp
 
 N = helpers.LQ_STEPS

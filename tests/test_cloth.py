@@ -14,10 +14,10 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 import pytest
+from conftest import load_example
 
 import models
 import ocp
-from conftest import load_example
 
 FD_STEP = 1e-5
 FD_RTOL = 1e-6

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import load_example
 
 import models
 import ocp
-from conftest import load_example
 from ocp.coarse_to_fine import space_weights, time_weights
 
 

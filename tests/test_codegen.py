@@ -16,10 +16,10 @@ import time
 import warnings
 from pathlib import Path
 
+import helpers
 import numpy as np
 import pytest
 
-import helpers
 import models
 import ocp
 from ocp import codegen
@@ -192,7 +192,7 @@ def test_two_processes_compiling_at_once_both_succeed(tmp_path):
     start = time.time() + 4.0  # both import first, then compile together
     procs = [_spawn(start, tmp_path) for _ in range(2)]
     outs = [p.communicate(timeout=120) for p in procs]
-    for p, (out, err) in zip(procs, outs):
+    for p, (_, err) in zip(procs, outs):
         assert p.returncode == 0, err
     lines = [out.split() for out, _ in outs]
     assert lines[0][1:] == lines[1][1:]  # same key, same objective

@@ -8,13 +8,13 @@ minimiser is u* = −H⁻¹ g (H and g from CasADi at u = 0).
 from __future__ import annotations
 
 import casadi as ca
+import helpers
 import numpy as np
 import pytest
+from helpers import central_difference, quadratic_optimum
 
-import helpers
 import models
 import ocp
-from helpers import central_difference, quadratic_optimum
 from ocp.controls import bspline_basis
 
 N, DIM = 12, 2

@@ -6,9 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from PIL import Image
-
 from conftest import load_example
+from PIL import Image
 
 
 def assert_picture(path):

@@ -89,7 +89,8 @@ def test_space_wander_lives_in_the_step():
     flock = models.Flock(4, seed=2, wander="space")
     x0, v0 = flock.initial_state()
     assert not np.any(flock.exogenous_forces(10, 0.1))
-    assert np.abs(forces(flock, x0, v0) - forces(models.Flock(4, seed=2, wander="space", wander_strength=0), x0, v0)).max() > 1e-3
+    still = models.Flock(4, seed=2, wander="space", wander_strength=0)
+    assert np.abs(forces(flock, x0, v0) - forces(still, x0, v0)).max() > 1e-3
 
 
 def test_hundred_agents_build_quickly_in_2d_and_3d():

@@ -7,12 +7,12 @@ round-off O(ε_mach·|φ|/h) ≈ 1e-10 relative, so 1e-6 relative is a safe boun
 
 from __future__ import annotations
 
+import helpers
 import numpy as np
 import pytest
-
-import helpers
-import ocp
 from helpers import central_difference
+
+import ocp
 
 
 def make(kind, dim):

@@ -66,7 +66,8 @@ bad_scalar = st.one_of(st.just(0.0), st.floats(max_value=-1e-9, allow_nan=False,
 @given(dt=bad_scalar)
 def test_bad_dt_is_a_value_error(dt):
     with pytest.raises(ValueError, match="dt"):
-        ocp.KeyframeProblem(models.FreeParticles(1, 2), [[0, 0]], [[0, 0]], 3, dt, [ocp.CenterOfMassKeyframe(3, [0, 0])])
+        ocp.KeyframeProblem(models.FreeParticles(1, 2), [[0, 0]], [[0, 0]], 3, dt,
+                            [ocp.CenterOfMassKeyframe(3, [0, 0])])
 
 
 @SETTINGS
@@ -79,8 +80,9 @@ def test_bad_mass_is_a_value_error(mass):
 @SETTINGS
 @given(n_steps=st.integers(-5, 20), step=st.integers(-5, 30))
 def test_keyframe_steps_outside_the_horizon_are_value_errors(n_steps, step):
-    make = lambda: ocp.KeyframeProblem(models.FreeParticles(1, 2), [[0, 0]], [[0, 0]], n_steps, 0.1,
-                                       [ocp.CenterOfMassKeyframe(step, [0, 0])])
+    def make():
+        return ocp.KeyframeProblem(models.FreeParticles(1, 2), [[0, 0]], [[0, 0]], n_steps, 0.1,
+                                   [ocp.CenterOfMassKeyframe(step, [0, 0])])
     if n_steps >= 1 and 0 <= step <= n_steps:
         make()
     else:
@@ -95,8 +97,9 @@ def test_bad_initial_states_are_value_errors(shape, poison):
     if poison is not None and x0.size:
         x0.flat[0] = poison
     valid = tuple(shape) == (2, 2) and poison is None
-    make = lambda: ocp.KeyframeProblem(models.FreeParticles(2, 2), x0, np.zeros((2, 2)), 3, 0.1,
-                                       [ocp.CenterOfMassKeyframe(3, [0, 0])])
+    def make():
+        return ocp.KeyframeProblem(models.FreeParticles(2, 2), x0, np.zeros((2, 2)), 3, 0.1,
+                                   [ocp.CenterOfMassKeyframe(3, [0, 0])])
     if valid:
         make()
     else:

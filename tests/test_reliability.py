@@ -14,14 +14,13 @@ import sys
 import textwrap
 import warnings
 
-import casadi as ca
 import numpy as np
 import pytest
+from helpers import log_spring as log_spring_problem
+from helpers import slow_flock as slow_problem
 
 import models
 import ocp
-from helpers import log_spring as log_spring_problem
-from helpers import slow_flock as slow_problem
 
 
 @pytest.mark.parametrize("solver", [ocp.LBFGS(codegen=False, max_iter=300), ocp.Ipopt(codegen=False, max_iter=300)],

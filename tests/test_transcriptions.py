@@ -9,11 +9,11 @@ agree to ~1e-8 relative and controls to ~1e-4 of their scale.
 from __future__ import annotations
 
 import casadi as ca
+import helpers
 import numpy as np
 import pytest
 
 import models
-import helpers
 import ocp
 from ocp.transcription.multiple_shooting import expanded_step, transcribe
 
@@ -116,7 +116,8 @@ def test_transcription_settings():
     ms = ocp.Ipopt(transcription="multiple_shooting")
     assert ms.name == "ipopt-ms" and ms.hessian_approximation == "exact"
     assert ocp.Ipopt().hessian_approximation == "limited-memory"
-    assert ocp.Ipopt(transcription="multiple_shooting", hessian="limited-memory").hessian_approximation == "limited-memory"
+    lm = ocp.Ipopt(transcription="multiple_shooting", hessian="limited-memory")
+    assert lm.hessian_approximation == "limited-memory"
     with pytest.raises(ValueError, match=r"transcription must be one of .*did you mean 'multiple_shooting'"):
         ocp.Ipopt(transcription="multiple_shootin")
     with pytest.raises(ValueError, match=r"Ipopt.hessian must be"):
