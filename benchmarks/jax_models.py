@@ -94,7 +94,7 @@ def cloth_problem(cloth, n_steps: int, dt: float, x0, v0, target, weight: float,
     k = jnp.asarray(cloth.stiffness)[:, None]
     c = jnp.asarray(cloth.damping)[:, None]
     L0 = jnp.asarray(cloth.rest_lengths)[:, None]
-    eps = 1e-9  # the safe-norm softening of models.cloth
+    eps = 1e-9  # the safe-norm softening of models.kernels.SAFE_NORM_EPS
     gravity = jnp.asarray(cloth.masses[:, None] * np.asarray(cloth._g)[None, :])
 
     def force(x, v):
