@@ -236,11 +236,11 @@ x = [5.0, 5.0]
 
 def test_registered_solver_is_offered(monkeypatch):
     monkeypatch.setitem(sc.SOLVERS, "lbfgs-short", sc.SolverEntry(
-        "lbfgs-short", lambda **kw: ocp.LBFGS(**{**kw, "history": 3}),
+        "lbfgs-short", lambda **kw: ocp.LBFGS(**{**kw, "history_length": 3}),
         frozenset({"max_iter", "time_limit", "callback"})))
     assert "lbfgs-short" in sc.available_solvers()
     s = sc.scenario_from_text(FLOCK + '\n', smoke=False)
-    assert s.solver("lbfgs-short").history == 3
+    assert s.solver("lbfgs-short").history_length == 3
     text = FLOCK.replace('name = "lbfgs"', 'name = "lbfgs-short"')
     assert sc.scenario_from_text(text, smoke=False).solver().max_iter == 7
 

@@ -1,2 +1,18 @@
-from .loader import *  # noqa: F401,F403  (temporary skeleton)
-from .loader import SOLVERS, Output, SolverEntry, available_solvers, register_solver, scenario_from_text  # noqa: F401
+"""Scenario files: one TOML file describes a whole keyframe control experiment.
+
+A scenario names the model and its parameters, the initial state (x_0, v_0), the
+horizon (N = ``n_steps``, ``dt``), the keyframes q*_n with their weights W_n, the
+control map C_n and its bounds, the control effort weight α, the solver and its
+options, and the output frame rate; a ``[smoke]`` table gives small sizes for fast runs.
+:func:`load_scenario` reads one (stdlib :mod:`tomllib`), checks every key and builds the
+model, the :class:`ocp.KeyframeProblem` and the solver settings. Any unknown key or
+malformed file gives one ``ValueError`` naming the file, the line and the key, and
+suggesting the nearest valid key. The file layout is documented in docs/scenario.md.
+"""
+
+from ..solvers import SOLVERS, SolverEntry, available_solvers, register_solver
+from .loader import Output, Scenario, load_scenario, scenario_from_text
+from .smoke import smoke_enabled
+
+__all__ = ["Scenario", "Output", "SolverEntry", "load_scenario", "register_solver",
+           "available_solvers", "SOLVERS", "smoke_enabled", "scenario_from_text"]

@@ -1,0 +1,228 @@
+"""The ``[model]`` and ``[initial_state]`` tables: build the particle model and x0, v0.
+
+``[model] type`` picks one entry of :data:`MODEL_TYPES`; the table's other keys are
+that model's constructor parameters. ``[initial_state]`` holds explicit ``x``
+(n_particles, dim) [m] and ``v`` [m/s], or the keys of the model's generator
+(a flock's ``Flock.initial_state``, a lattice of free particles, a cloth's rest shape).
+"""
+
+from __future__ import annotations
+
+import inspect
+import re
+
+import numpy as np
+
+from models import Cloth, Flock, FreeParticles, obstacles
+
+from .. import _checks
+from .locate import _call, _Context, _init_params, _plain, _signature_params, _Table
+from .selection import _grid_indices
+
+# n ** (1 / dim) of a perfect power can land just above the integer (64 ** (1 / 3) is
+# 4.000000000000001); this much is taken off before rounding up the lattice side.
+_ROOT_ROUNDING = 1e-9
+
+
+def _lattice(n: int, dim: int, spacing: float, center) -> np.ndarray:
+    """(n, dim) points of a cubic lattice of ``spacing`` [m], filled in index order, centred on ``center``."""
+    side = int(np.ceil(n ** (1.0 / dim) - _ROOT_ROUNDING))
+    grid = np.stack(np.meshgrid(*[np.arange(side)] * dim, indexing="ij"), -1).reshape(-1, dim)[:n]
+    x = (grid - grid.mean(axis=0)) * spacing
+    return x + (np.zeros(dim) if center is None else np.asarray(center, float))
+
+
+def _snake(name: str) -> str:
+    """CamelCase -> snake_case ("Ground" -> "ground")."""
+    return re.sub(r"(?<!^)(?=[A-Z])", "_", name).lower()
+
+
+class _ModelType:
+    """How one ``[model] type`` is built from its table and gets its initial state.
+
+    model_class : the model's class; the table's keys are its constructor parameters.
+    size_keys : the keys that set the model's size (what ``[smoke]`` may replace).
+    """
+
+    name = ""
+    size_keys: tuple = ()
+    model_class: type
+
+    def keys(self) -> list[str]:
+        """The keys ``[model]`` may hold besides ``type``."""
+        return _init_params(self.model_class)
+
+    def build(self, table: _Table):
+        params = {k: _plain(v) for k, v in table.data.items() if k != "type"}
+        return _call(table, None, self.model_class, **params)
+
+    def initial_keys(self) -> list[str]:
+        """The keys ``[initial_state]`` may hold."""
+        return ["x", "v"]
+
+    def initial_state(self, model, table: _Table):
+        """(x0, v0), each (n_particles, dim) [m], [m/s]."""
+        return self._explicit(model, table)
+
+    @staticmethod
+    def _explicit(model, table: _Table, x=None, v=None):
+        """x0, v0 from the table's ``x`` and ``v`` (each winning over the given default; v defaults to 0)."""
+        n, d = model.n_particles, model.dim
+        if "x" in table:
+            x = table.array("x", ndim=2)
+            if x.shape != (n, d):
+                table.fail("x", f"{table.what} x has shape {x.shape}; the model has {n} particles in "
+                                f"{d}-D, so give ({n}, {d})")
+        if "v" in table:
+            v = table.array("v", ndim=(1, 2))
+            try:
+                v = np.broadcast_to(v, (n, d)).copy()
+            except ValueError:
+                table.fail("v", f"{table.what} v has shape {v.shape}; give ({n}, {d}) or one ({d},) velocity")
+        if x is None:
+            table.fail(None, f"{table.what} needs x, an ({n}, {d}) array of initial positions [m]")
+        return x, np.zeros((n, d)) if v is None else v
+
+
+class _FlockType(_ModelType):
+    """``models.Flock``; the initial state is explicit or ``Flock.initial_state``'s parameters."""
+
+    name = "flock"
+    size_keys = ("n_agents",)
+    model_class = Flock
+
+    def initial_keys(self):
+        return ["x", "v"] + _signature_params(Flock.initial_state)
+
+    def initial_state(self, model, table):
+        if "x" in table:
+            extra = [k for k in table.data if k not in ("x", "v")]
+            if extra:
+                table.fail(extra[0], f"{table.what} {extra[0]!r} cannot be combined with explicit x")
+            return self._explicit(model, table)
+        params = {k: _plain(v) for k, v in table.data.items()}
+        return _call(table, None, model.initial_state, **params)
+
+
+class _FreeParticlesType(_ModelType):
+    """``models.FreeParticles``; the initial state is explicit or a lattice (spacing, center, velocity)."""
+
+    name = "free_particles"
+    size_keys = ("n_particles",)
+    model_class = FreeParticles
+
+    def initial_keys(self):
+        return ["x", "v", "spacing", "center", "velocity"]
+
+    def initial_state(self, model, table):
+        if "x" in table:
+            return self._explicit(model, table)
+        spacing = table.get("spacing", 1.0, "real")
+        center = table.array("center", None, ndim=1)
+        x = _lattice(model.n_particles, model.dim, float(spacing), center)
+        vel = table.array("velocity", np.zeros(model.dim), ndim=1)
+        return self._explicit(model, table, x=x, v=np.broadcast_to(vel, x.shape).copy())
+
+
+def _obstacle_types() -> dict:
+    """``[[model.obstacles]] type`` -> obstacle class: every subclass of models.obstacles.Obstacle."""
+    base = obstacles.Obstacle
+    return {_snake(name): obj for name, obj in vars(obstacles).items()
+            if inspect.isclass(obj) and issubclass(obj, base) and obj is not base}
+
+
+class _ClothType(_ModelType):
+    """``models.Cloth.grid(rows, cols, ...)``; obstacles as ``[[model.obstacles]]`` tables.
+
+    Keys: the parameters of ``Cloth.grid`` (rows, cols, spacing, origin, plane,
+    pinned) and of ``Cloth`` (mass, stiffnesses, dampings, gravity, drag,
+    integrator, ...), plus ``obstacles``: tables with ``type`` = "plane",
+    "ground", "sphere" or "torus" and that obstacle's parameters.
+    """
+
+    name = "cloth"
+    size_keys = ("rows", "cols")
+    model_class = Cloth
+    _STRUCTURE = ("rest_positions", "faces", "stretch_springs", "shear_springs", "bend_springs",
+                  "grid_shape")  # Cloth fields that Cloth.grid computes
+
+    def keys(self):
+        keys = _signature_params(Cloth.grid)
+        return keys + [k for k in _init_params(Cloth) if k not in self._STRUCTURE and k not in keys]
+
+    def build(self, table):
+        for key in ("rows", "cols"):
+            table.get(key, kind="int")
+        params = {k: _plain(v) for k, v in table.data.items() if k not in ("type", "obstacles")}
+        if "pinned" in params and isinstance(table.data["pinned"], dict):
+            params["pinned"] = _grid_indices(_Table(table.ctx, table.data["pinned"],
+                                                    table.path + ("pinned",), ["rows", "cols"],
+                                                    "[model] pinned"),
+                                             (table.data.get("rows"), table.data.get("cols")))
+        elif isinstance(params.get("pinned"), np.ndarray):
+            params["pinned"] = params["pinned"].astype(int).tolist()
+        if "obstacles" in table:
+            params["obstacles"] = self._obstacles(table)
+        rows, cols = params.pop("rows"), params.pop("cols")
+        return _call(table, None, Cloth.grid, rows, cols, **params)
+
+    @staticmethod
+    def _obstacles(table: _Table) -> tuple:
+        """The obstacles of the ``[[model.obstacles]]`` tables, in order."""
+        specs = table.get("obstacles", kind="list")
+        kinds = _obstacle_types()
+        built = []
+        for i, spec in enumerate(specs):
+            path = table.path + ("obstacles", i)
+            if not isinstance(spec, dict) or "type" not in spec:
+                table.ctx.fail(path, f"[[model.obstacles]] #{i + 1} needs type = one of {', '.join(sorted(kinds))}")
+            kind = spec["type"]
+            if kind not in kinds:
+                table.ctx.fail(path + ("type",), f"unknown obstacle type {kind!r}"
+                                                 f"{_checks.suggest(str(kind), kinds)}")
+            sub = _Table(table.ctx, spec, path, ["type"] + _init_params(kinds[kind]),
+                         f"[[model.obstacles]] #{i + 1}")
+            built.append(_call(sub, None, kinds[kind], **{k: _plain(v) for k, v in spec.items() if k != "type"}))
+        return tuple(built)
+
+    def initial_keys(self):
+        return ["x", "v", "offset", "velocity"]
+
+    def initial_state(self, model, table):
+        if "x" in table:
+            return self._explicit(model, table)
+        x = np.array(model.rest_positions, float)
+        off = table.array("offset", np.zeros(model.dim), ndim=1)
+        if off.shape != (model.dim,):
+            table.fail("offset", f"[initial_state] offset must have {model.dim} entries")
+        vel = table.array("velocity", np.zeros(model.dim), ndim=1)
+        if vel.shape != (model.dim,):
+            table.fail("velocity", f"[initial_state] velocity must have {model.dim} entries")
+        v = np.broadcast_to(vel, x.shape).copy()
+        pinned = np.asarray(getattr(model, "pinned", ()), dtype=int)
+        if pinned.size:
+            v[pinned] = 0.0  # pinned particles never move
+        return self._explicit(model, table, x=x + off, v=v)
+
+
+MODEL_TYPES: dict[str, _ModelType] = {t.name: t for t in (_FlockType(), _FreeParticlesType(), _ClothType())}
+
+
+def _read_model(ctx: _Context, top: _Table) -> tuple[_ModelType, object]:
+    """(model type, model) from the ``[model]`` table."""
+    model_data = top.get("model", kind="table")
+    if "type" not in model_data:
+        ctx.fail(("model",), f"[model] needs type = one of {', '.join(MODEL_TYPES)}")
+    kind = model_data["type"]
+    if kind not in MODEL_TYPES:
+        ctx.fail(("model", "type"), f"unknown model type {kind!r}{_checks.suggest(str(kind), MODEL_TYPES)}")
+    model_type = MODEL_TYPES[kind]
+    model_table = _Table(ctx, model_data, ("model",), ["type"] + model_type.keys())
+    return model_type, model_type.build(model_table)
+
+
+def _read_initial_state(ctx: _Context, top: _Table, model_type: _ModelType, model) -> tuple:
+    """(x0, v0), each (n_particles, dim) [m], [m/s], from the ``[initial_state]`` table."""
+    initial_table = _Table(ctx, top.get("initial_state", {}, "table"), ("initial_state",),
+                           model_type.initial_keys())
+    return model_type.initial_state(model, initial_table)
