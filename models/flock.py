@@ -217,12 +217,22 @@ class Flock:
         spacing = _checks.real("spacing", spacing, positive=True)
         d, n = self.dim, self.n_agents
         rng = np.random.default_rng([self.seed, 1])
-        side = int(np.ceil(n ** (1.0 / d)))
-        grid = np.stack(np.meshgrid(*[np.arange(side)] * d, indexing="ij"), -1).reshape(-1, d)[:n]
-        x0 = (grid - grid.mean(axis=0)) * spacing
+        x0 = lattice(n, d, spacing)
         x0 += rng.uniform(-jitter, jitter, size=x0.shape) * spacing
         if center is not None:
             x0 += _checks.vector("center", center, d)
         vel = np.zeros(d) if velocity is None else _checks.vector("velocity", velocity, d)
         v0 = vel + _VELOCITY_NOISE * (np.linalg.norm(vel) + _VELOCITY_NOISE_FLOOR) * rng.normal(size=(n, d))
         return x0, v0
+
+
+#: Subtracted from n^(1/dim) before rounding up, so that a perfect power whose root
+#: rounds to just above an integer (e.g. 1000^(1/3)) does not get one side too many.
+_ROOT_ROUNDING = 1e-9
+
+
+def lattice(n: int, dim: int, spacing: float) -> np.ndarray:
+    """(n, dim) points of a square (cubic) lattice ``spacing`` [m] apart, filled in index order, centred on 0."""
+    side = int(np.ceil(n ** (1.0 / dim) - _ROOT_ROUNDING))
+    grid = np.stack(np.meshgrid(*[np.arange(side)] * dim, indexing="ij"), -1).reshape(-1, dim)[:n]
+    return (grid - grid.mean(axis=0)) * spacing

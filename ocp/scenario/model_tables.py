@@ -14,22 +14,11 @@ import re
 import numpy as np
 
 from models import Cloth, Flock, FreeParticles, obstacles
+from models.flock import lattice
 
 from .. import _checks
 from .locate import _call, _Context, _init_params, _plain, _signature_params, _Table
 from .selection import _grid_indices
-
-# n ** (1 / dim) of a perfect power can land just above the integer (64 ** (1 / 3) is
-# 4.000000000000001); this much is taken off before rounding up the lattice side.
-_ROOT_ROUNDING = 1e-9
-
-
-def _lattice(n: int, dim: int, spacing: float, center) -> np.ndarray:
-    """(n, dim) points of a cubic lattice of ``spacing`` [m], filled in index order, centred on ``center``."""
-    side = int(np.ceil(n ** (1.0 / dim) - _ROOT_ROUNDING))
-    grid = np.stack(np.meshgrid(*[np.arange(side)] * dim, indexing="ij"), -1).reshape(-1, dim)[:n]
-    x = (grid - grid.mean(axis=0)) * spacing
-    return x + (np.zeros(dim) if center is None else np.asarray(center, float))
 
 
 def _snake(name: str) -> str:
@@ -119,7 +108,8 @@ class _FreeParticlesType(_ModelType):
             return self._explicit(model, table)
         spacing = table.get("spacing", 1.0, "real")
         center = table.array("center", None, ndim=1)
-        x = _lattice(model.n_particles, model.dim, float(spacing), center)
+        x = lattice(model.n_particles, model.dim, float(spacing))
+        x = x + (np.zeros(model.dim) if center is None else np.asarray(center, float))
         vel = table.array("velocity", np.zeros(model.dim), ndim=1)
         return self._explicit(model, table, x=x, v=np.broadcast_to(vel, x.shape).copy())
 
