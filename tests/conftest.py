@@ -1,4 +1,4 @@
-"""Shared fixtures: small problems and a loader for the example scripts."""
+"""Shared fixtures: a loader for the example scripts and a seeded random generator (problems: tests/helpers.py)."""
 
 from __future__ import annotations
 
@@ -22,16 +22,6 @@ def load_example(name: str):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
-
-
-def central_difference(fun, u, h=1e-6):
-    """Central finite-difference gradient of a scalar function, (f(u+h e_i) − f(u−h e_i)) / 2h."""
-    g = np.zeros_like(u)
-    for i in range(u.size):
-        e = np.zeros_like(u)
-        e[i] = h
-        g[i] = (fun(u + e) - fun(u - e)) / (2 * h)
-    return g
 
 
 @pytest.fixture
