@@ -93,10 +93,10 @@ def pictures(problem, cloth, obstacles, uncontrolled, sol, out: Path) -> list[Pa
 def main(smoke: bool = False, out: str | Path = "out/cloth_ring", solver=None) -> dict:
     """Solve, print iterations / wall time / keyframe errors, write pictures; return the figures.
 
-    Two stages: first only the keyframe during the fall (a nearly linear problem
-    that steers the cloth above the ring; 40 iterations, 20 in smoke runs), then
-    all keyframes with the scenario's solver settings, warm-started from the
-    first stage's forces.
+    In the scenario file's stages: first only the keyframe during the fall (a
+    nearly linear problem that steers the cloth above the ring; 40 iterations, 20
+    in smoke runs), then all keyframes with the scenario's solver settings,
+    warm-started from the first stage's forces.
 
     Returns {"solution", "problem", "uncontrolled" (Trajectory), "before", "after"
     (keyframe errors [m] without and with control), "pictures" (paths)}.
@@ -108,13 +108,13 @@ def main(smoke: bool = False, out: str | Path = "out/cloth_ring", solver=None) -
     uncontrolled = problem.simulate()
     before = problem.keyframe_errors(trajectory=uncontrolled)
     t = time.perf_counter()
-    fall = ocp.solve(problem.replace(keyframes=problem.keyframes[:1]),
-                     solver or scenario.solver(max_iter=20 if smoke else 40))
-    sol = ocp.solve(problem, solver or scenario.solver(verbose=not smoke), u0=fall.u)
+    stages, u0 = ocp.scenario.solve_stages(scenario)        # the [[stages]] of the scenario file
+    sol = ocp.solve(problem, solver or scenario.solver(verbose=not smoke), u0=u0)
     wall = time.perf_counter() - t
     print(sol.summary())
+    counts = " + ".join(str(s.iterations) for s in [*stages, sol])
     print(f"cloth {cloth.grid_shape[0]}×{cloth.grid_shape[1]}, {problem.n_steps} implicit steps: "
-          f"{fall.iterations} + {sol.iterations} iterations, {wall:.1f} s")
+          f"{counts} iterations, {wall:.1f} s")
     print(f"keyframe errors [m] (above the ring, on the ring, middle through the hole): "
           f"uncontrolled {np.round(before, 4)}, controlled {np.round(sol.keyframe_errors, 4)}")
     paths = pictures(problem, cloth, obstacles, uncontrolled, sol, out)

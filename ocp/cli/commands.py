@@ -17,7 +17,7 @@ from .. import codegen, plotting
 from .._checks import suggest
 from ..export import export_result
 from ..results import Result, load_result, save_result
-from ..scenario import load_scenario, scenario_from_text
+from ..scenario import carry_controls, load_scenario, scenario_from_text
 from ..solution import outcome, summary_line
 from ..solvers import SOLVERS, available_solvers
 from .session import SolveSession, provenance, say, warn
@@ -34,7 +34,15 @@ def cmd_run(args) -> int:
     scenario = _load(args)
     out = _out_dir(args, scenario)
     result_path = out / "result.npz"
-    result, interrupted = _session(args, scenario, args.solver or scenario.solver_name, result_path).run()
+    solver_name = args.solver or scenario.solver_name
+    u0, stopped = _run_stages(args, scenario, solver_name, out)
+    if stopped:  # Ctrl-C in a stage: the warm start so far is the result
+        result = Result.from_controls(scenario.problem, u0, status="INTERRUPTED", solver=solver_name,
+                                      **provenance(scenario))
+        save_result(result, result_path)
+        _report(result, result_path, {})
+        return EXIT_INTERRUPTED
+    result, interrupted = _session(args, scenario, solver_name, result_path).run(u0)
     pictures = {} if args.no_pictures else _pictures(scenario, result, out, "result", convergence=True)
     _report(result, result_path, pictures)
     return EXIT_INTERRUPTED if interrupted else EXIT_OK
@@ -151,6 +159,27 @@ def _out_dir(args, scenario) -> Path:
 def _session(args, scenario, solver_name: str, result_path: Path, **options) -> SolveSession:
     return SolveSession(scenario, solver_name, result_path, max_iter=args.max_iter, time_limit=args.time_limit,
                         quiet=args.quiet, save_every=args.save_every, **options)
+
+
+def _run_stages(args, scenario, solver_name: str, out: Path) -> tuple[np.ndarray | None, bool]:
+    """Solve the scenario's [[stages]] in order (each saved as ``stage-K.npz``); the warm start of its problem.
+
+    Returns (u0 for ``scenario.problem`` or None, True if Ctrl-C stopped a stage).
+    """
+    start, previous = None, None
+    for k, stage in enumerate(scenario.stages, start=1):
+        if not args.quiet:
+            say(f"{scenario.name}: stage {k}/{len(scenario.stages)} ({stage.name}): keyframes "
+                f"{', '.join(map(str, stage.keyframes))}, max_iter {stage.max_iter}", file=sys.stderr)
+        session = SolveSession(scenario.with_problem(stage.problem), solver_name, out / f"stage-{k}.npz",
+                               max_iter=stage.max_iter, time_limit=args.time_limit, quiet=args.quiet,
+                               save_every=args.save_every, label=f"{solver_name}:{k}")
+        u = None if start is None else carry_controls(previous.problem, start, stage.problem)
+        result, interrupted = session.run(u)
+        start, previous = result.u, stage
+        if interrupted:
+            return carry_controls(stage.problem, start, scenario.problem), True
+    return (None if previous is None else carry_controls(previous.problem, start, scenario.problem)), False
 
 
 def _scenario_from_result(result: Result):

@@ -13,6 +13,8 @@ suggesting the nearest valid key. The file layout is documented in docs/scenario
 from ..solvers import SOLVERS, SolverEntry, available_solvers, register_solver
 from .loader import Output, Scenario, load_scenario, scenario_from_text
 from .smoke import smoke_enabled
+from .stages import Stage, carry_controls, solve_stages
 
 __all__ = ["Scenario", "Output", "SolverEntry", "load_scenario", "register_solver",
-           "available_solvers", "SOLVERS", "smoke_enabled", "scenario_from_text"]
+           "available_solvers", "SOLVERS", "smoke_enabled", "scenario_from_text", "Stage", "carry_controls",
+           "solve_stages"]

@@ -25,9 +25,10 @@ from .keyframe_tables import _read_keyframes
 from .locate import _Context, _named_key, _parse_toml, _Table
 from .model_tables import _read_initial_state, _read_model
 from .smoke import _apply_smoke, _check_smoke, _keyframe_scale, smoke_enabled
+from .stages import Stage, _read_stages
 
 _TOP_KEYS = ["name", "description", "n_steps", "dt", "alpha", "model", "initial_state", "controls",
-             "keyframes", "solver", "output", "smoke"]
+             "keyframes", "stages", "solver", "output", "smoke"]
 _DEFAULT_SOLVER = "lbfgs"
 _DEFAULT_ALPHA = 1e-3
 
@@ -72,6 +73,8 @@ class Scenario:
     problem : the :class:`ocp.KeyframeProblem` (x0, v0 (n_particles, dim) [m], [m/s]).
     output : the :class:`Output` frame settings.
     solver_name : the default solver (``[solver] name``, default "lbfgs").
+    stages : the ``[[stages]]`` solved before ``problem``, each warm-starting the next
+        (:class:`ocp.scenario.Stage`; empty if the file has none).
     """
 
     name: str
@@ -85,6 +88,7 @@ class Scenario:
     output: Output
     solver_name: str
     _solver_options: dict = field(repr=False, default_factory=dict)
+    stages: tuple[Stage, ...] = ()
 
     @property
     def faces(self) -> np.ndarray | None:
@@ -171,25 +175,37 @@ def scenario_from_text(text: str, *, source: str = "<scenario>", path: Path | No
 
     data = _apply_smoke(ctx, raw) if smoke else raw
     top = _Table(ctx, data, (), _TOP_KEYS, "the top level")
-    n_steps, dt, alpha = _read_horizon(top)
-    model_type, model = _read_model(ctx, top)
-    x0, v0 = _read_initial_state(ctx, top, model_type, model)
-    controls, bounds, force_limit = _read_controls(ctx, top, model, x0)
-    keyframes = _read_keyframes(ctx, top, model, x0, dt, n_steps, _keyframe_scale(raw, n_steps, smoke))
-    try:
-        problem = KeyframeProblem(model, x0, v0, n_steps, dt, keyframes, alpha=alpha, u_bounds=bounds,
-                                  controls=controls, force_limit=force_limit)
-    except (TypeError, ValueError) as exc:
-        ctx.fail((), f"the problem could not be built: {exc}")
+    scale = _keyframe_scale(raw, top.get("n_steps", kind="int"), smoke)
+    model, problem = _build_problem(ctx, data, scale)
+    stages = _read_stages(ctx, data, problem, smoke, lambda changed, s: _build_problem(ctx, changed, scale * s)[1])
     solver_name, solver_options = _read_solver(ctx, top)
-    output = _read_output(top, dt)
+    output = _read_output(top, problem.dt)
 
     if not smoke and "smoke" in raw and check_smoke:
         # A broken [smoke] table is a broken file: build the smoke variant too (it is small).
         scenario_from_text(text, source=source, path=path, smoke=True, name=name, check_smoke=False)
     return Scenario(name=scenario_name, description=description, text=text, path=path, smoke=smoke,
                     data=to_json(data, unknown="str"), model=model, problem=problem, output=output,
-                    solver_name=solver_name, _solver_options=solver_options)
+                    solver_name=solver_name, _solver_options=solver_options, stages=stages)
+
+
+def _build_problem(ctx: _Context, data: dict, keyframe_scale: float):
+    """(model, problem) from the scenario ``data``: horizon, model, initial state, controls, keyframes.
+
+    keyframe_scale : factor on the keyframe steps of the file (smoke runs, coarser stages).
+    """
+    top = _Table(ctx, data, (), _TOP_KEYS, "the top level")
+    n_steps, dt, alpha = _read_horizon(top)
+    model_type, model = _read_model(ctx, top)
+    x0, v0 = _read_initial_state(ctx, top, model_type, model)
+    controls, bounds, force_limit = _read_controls(ctx, top, model, x0)
+    keyframes = _read_keyframes(ctx, top, model, x0, dt, n_steps, keyframe_scale)
+    try:
+        problem = KeyframeProblem(model, x0, v0, n_steps, dt, keyframes, alpha=alpha, u_bounds=bounds,
+                                  controls=controls, force_limit=force_limit)
+    except (TypeError, ValueError) as exc:
+        ctx.fail((), f"the problem could not be built: {exc}")
+    return model, problem
 
 
 def _read_name(top: _Table, default: str) -> str:
