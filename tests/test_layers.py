@@ -2,7 +2,7 @@
 
 The layers, lowest first (docs/architecture.md): models → leaves → what the
 animator specifies → the maths → transcription → codegen → solvers → output →
-scenario → cli. Every ``import`` counts, including those inside functions; the
+scenario → batch → cli. Every ``import`` counts, including those inside functions; the
 one exception is ``KeyframeProblem.compile()`` (problem → codegen). Within a
 layer any import is allowed, but no chain of imports may come back to where it
 started (a cycle).
@@ -27,6 +27,7 @@ LAYERS = [
     ["ocp.solvers", "ocp.solve", "ocp.coarse_to_fine"],
     ["ocp.results", "ocp.export", "ocp.plotting"],
     ["ocp.scenario"],
+    ["ocp.batch"],
     ["ocp.cli", "ocp.__main__"],
 ]
 #: (importer, imported): the documented upward imports.
