@@ -13,6 +13,7 @@ import contextlib
 import os
 import sys
 import time
+import zipfile
 from pathlib import Path
 
 from ..results import load_result
@@ -76,7 +77,7 @@ def verified_record(task, out) -> dict | None:
         return None
     try:
         result = load_result(path)
-    except (ValueError, OSError, KeyError):
+    except (ValueError, OSError, KeyError, EOFError, zipfile.BadZipFile):  # damaged: solve it again
         return None
     scenario = result.scenario or {}
     same = (result.complete and result.status != "INTERRUPTED" and scenario.get("text") == task.text
