@@ -56,7 +56,7 @@ def client(tmp_path_factory):
     """A LocalCluster of 2 one-thread worker processes on 127.0.0.1, for the whole module."""
     os.environ.setdefault("OCP_CACHE_DIR", str(tmp_path_factory.mktemp("cache")))
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None, silence_logs=40) as cluster, Client(cluster) as c:
+                      dashboard_address=":0", silence_logs=40) as cluster, Client(cluster) as c:
         yield c
 
 

@@ -19,7 +19,7 @@ __all__ = ["run_batch", "solve_many"]
 
 
 def run_batch(tasks, out, *, client=None, scheduler: str | None = None, workers: int | None = None,
-              resume: bool = True, quiet: bool = False, dashboard: bool = False, picture: bool = True,
+              resume: bool = True, quiet: bool = False, picture: bool = True,
               on_connect=None) -> tuple[dict, bool]:
     """Solve every task on Dask, one task each; return (the summary document, interrupted).
 
@@ -29,7 +29,7 @@ def run_batch(tasks, out, *, client=None, scheduler: str | None = None, workers:
         multi-start group, ``OUT/batch.json`` (rewritten as tasks finish) and
         ``OUT/batch.png``, the overview picture.
     client : a ``distributed.Client`` to use (left open); else :func:`~ocp.batch.engine.connect`
-        with ``scheduler`` / ``workers`` / ``dashboard``.
+        with ``scheduler`` / ``workers``.
     resume : skip tasks whose saved result verifies; failed and missing ones run again.
     on_connect : called with the client once connected (e.g. to print the dashboard address).
     """
@@ -37,7 +37,7 @@ def run_batch(tasks, out, *, client=None, scheduler: str | None = None, workers:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     if client is None:
-        with connect(scheduler, workers, dashboard=dashboard) as own:
+        with connect(scheduler, workers) as own:
             return _run(own, tasks, out, t0, resume, quiet, picture, on_connect)
     return _run(client, tasks, out, t0, resume, quiet, picture, on_connect)
 

@@ -34,12 +34,13 @@ def _distributed():
 
 
 @contextlib.contextmanager
-def connect(scheduler: str | None = None, workers: int | None = None, *, dashboard: bool = False):
+def connect(scheduler: str | None = None, workers: int | None = None):
     """A ``distributed.Client``: to ``scheduler`` (or ``$DASK_SCHEDULER_ADDRESS``), else a new LocalCluster.
 
     workers : LocalCluster worker processes (default the number of cores); not
         allowed with a scheduler, whose workers are the cluster's.
-    dashboard : serve the local cluster's dashboard on a free port (needs bokeh).
+    A local cluster listens on 127.0.0.1 only, its scheduler's HTTP endpoints (and the
+    dashboard, when bokeh is installed: ``client.dashboard_link``) on a free port.
     """
     distributed = _distributed()
     scheduler = scheduler or os.environ.get(SCHEDULER_ENV) or None
@@ -57,7 +58,7 @@ def connect(scheduler: str | None = None, workers: int | None = None, *, dashboa
 
     with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
         cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                           dashboard_address=":0" if dashboard else None, silence_logs=40)
+                                           dashboard_address=":0", silence_logs=40)
     try:
         with distributed.Client(cluster) as client:
             yield client

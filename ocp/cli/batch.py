@@ -48,7 +48,7 @@ def add_batch(sub) -> None:
     p.add_argument("--smoke", action="store_true", help="use the scenarios' [smoke] sizes (as OCP_SMOKE=1)")
     p.add_argument("--no-pictures", action="store_true", help="skip each task's GIF/MP4 and plots")
     p.add_argument("--no-resume", action="store_true", help="solve every task again, even those already saved")
-    p.add_argument("--dashboard", action="store_true", help="print the Dask dashboard address (needs bokeh)")
+    p.add_argument("--dashboard", action="store_true", help="print the Dask dashboard address (it needs bokeh)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=cmd_batch)
 
@@ -74,7 +74,7 @@ def cmd_batch(args) -> int:
             say(f"dashboard: {client.dashboard_link}", file=sys.stderr)
 
     doc, interrupted = run_batch(tasks, out, scheduler=args.scheduler, workers=args.workers,
-                                 resume=not args.no_resume, quiet=args.quiet, dashboard=args.dashboard,
+                                 resume=not args.no_resume, quiet=args.quiet,
                                  on_connect=connected)
     records = doc["tasks"]
     say(table(records))
