@@ -10,7 +10,7 @@ from ..problem import KeyframeProblem
 from ..results import load_result, save_result
 from ..scenario import Scenario
 from ..solvers import AbstractSolver
-from .engine import connect, run_tasks
+from .engine import connect, run_tasks, verified_record
 from .inputs import expand
 from .summary import plot_overview, summary, write_summary
 from .tasks import Task, safe_name
@@ -30,12 +30,15 @@ def run_batch(tasks, out, *, client=None, scheduler: str | None = None, workers:
         ``OUT/batch.png``, the overview picture.
     client : a ``distributed.Client`` to use (left open); else :func:`~ocp.batch.engine.connect`
         with ``scheduler`` / ``workers``.
-    resume : skip tasks whose saved result verifies; failed and missing ones run again.
+    resume : skip tasks whose saved result verifies; failed and missing ones run again
+        (when every task verifies, no cluster is started).
     on_connect : called with the client once connected (e.g. to print the dashboard address).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    if client is None and resume and all(verified_record(t, out) is not None for t in tasks):
+        return _run(None, tasks, out, t0, resume, quiet, picture, None)  # nothing to solve: no cluster
     if client is None:
         with connect(scheduler, workers) as own:
             return _run(own, tasks, out, t0, resume, quiet, picture, on_connect)
@@ -45,7 +48,7 @@ def run_batch(tasks, out, *, client=None, scheduler: str | None = None, workers:
 def _run(client, tasks, out: Path, t0: float, resume: bool, quiet: bool, picture: bool, on_connect):
     if on_connect is not None:
         on_connect(client)
-    where = str(getattr(client.scheduler, "address", ""))
+    where = "" if client is None else str(getattr(client.scheduler, "address", ""))
     seen: list[dict] = []
 
     def save_so_far(record):
