@@ -286,3 +286,21 @@ def test_groups_spread_of_objective():
     g = groups(records)["g"]
     assert g["best"] == "t1" and g["finished"] == 3 and g["starts"] == 4
     assert g["objective"] == {"min": 1.0, "median": 2.0, "max": 4.0, "relative_spread": 3.0}
+
+
+def test_cli_batch_on_its_own_local_cluster(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "out"
+    argv = ["batch", str(SCENARIOS / "flock_sh*.toml"), "--smoke", "--workers", "2", "--starts", "2",
+            "--max-iter", str(MAX_ITER), "--no-pictures", "--out", str(out), "--dashboard"]
+    assert main(argv) == 0
+    captured = capsys.readouterr()
+    assert "(2 workers)" in captured.err and "batch: 2/2 done, 0 running, 0 failed" in captured.err
+    assert "dashboard: http://127.0.0.1:" in captured.err
+    assert "flock_shapes_start-1" in captured.out and "multi-start" in captured.out
+    doc = json.loads((out / "batch.json").read_text())
+    assert doc["where"].startswith("tcp://127.0.0.1:") and doc["counts"]["finished"] == 2
+    best = doc["groups"]["flock_shapes"]["best"]
+    assert load_result(out / "flock_shapes").objective == load_result(out / best).objective
+    monkeypatch.setenv("DASK_SCHEDULER_ADDRESS", "tcp://127.0.0.1:1")
+    assert main(["batch", str(SHAPES), "--workers", "2", "--no-resume", "--out", str(out)]) == 1
+    assert "--workers sets the size of a local cluster" in capsys.readouterr().err
