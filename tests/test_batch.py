@@ -304,3 +304,19 @@ def test_cli_batch_on_its_own_local_cluster(tmp_path, capsys, monkeypatch):
     monkeypatch.setenv("DASK_SCHEDULER_ADDRESS", "tcp://127.0.0.1:1")
     assert main(["batch", str(SHAPES), "--workers", "2", "--no-resume", "--out", str(out)]) == 1
     assert "--workers sets the size of a local cluster" in capsys.readouterr().err
+
+
+def test_a_long_task_saves_its_best_iterate_while_running(tmp_path, monkeypatch):
+    from ocp.batch import verified_record, worker
+
+    monkeypatch.setattr(worker, "SAVE_EVERY", 0.0)  # save at every iteration
+    task = expand([FLOCK], smoke=True, max_iter=MAX_ITER, pictures=False)[0]
+    path = tmp_path / task.name / "result.npz"
+    saver = worker._PeriodicSave(task, path)
+    scenario, solver, u0 = build(task, callback=saver)
+    saver.scenario = scenario
+    solution = solve(scenario.problem, solver, u0=u0)
+    running = load_result(path)  # the save after the last iteration: the best controls so far
+    assert running.status == "RUNNING" and running.objective == pytest.approx(solution.objective, rel=1e-12)
+    np.testing.assert_allclose(running.u, solution.u, rtol=1e-12)
+    assert verified_record(task, tmp_path) is None  # a running save is solved again by a batch

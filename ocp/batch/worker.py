@@ -28,16 +28,23 @@ from ..results import Result, save_result
 from ..scenario import scenario_from_text
 from ..solve import solve
 
-__all__ = ["build", "initial_controls", "run_task", "solve_task", "FAILED"]
+__all__ = ["build", "initial_controls", "run_task", "solve_task", "FAILED", "SAVE_EVERY"]
 
 FAILED = "FAILED"
 
 
-def build(task):
-    """(scenario, solver, u0) of a task; the problem compiled first when the solver uses generated C."""
+#: Seconds between saves of the best iterate during a long task (status RUNNING, as ``keyframe run``).
+SAVE_EVERY = 30.0
+
+
+def build(task, callback=None):
+    """(scenario, solver, u0) of a task; the problem compiled first when the solver uses generated C.
+
+    callback : the solver's per-iteration callback (an :class:`ocp.Iterate` each), or None.
+    """
     scenario = scenario_from_text(task.text, source=task.source, path=None if task.path is None else Path(task.path),
                                   smoke=task.smoke, name=task.group)
-    solver = scenario.solver(task.solver, max_iter=task.max_iter, time_limit=task.time_limit)
+    solver = scenario.solver(task.solver, max_iter=task.max_iter, time_limit=task.time_limit, callback=callback)
     if solver.codegen:
         scenario = scenario.with_problem(scenario.problem.compile())
     return scenario, solver, initial_controls(scenario.problem, task)
@@ -80,7 +87,9 @@ def run_task(task, out: str) -> dict:
               "worker": f"{platform.node()}:{os.getpid()}", "status": FAILED, "error": ""}
     try:
         with threadpool_limits(limits=1):
-            scenario, solver, u0 = build(task)
+            saver = _PeriodicSave(task, Path(out) / task.name / "result.npz")
+            scenario, solver, u0 = build(task, callback=saver)
+            saver.scenario = scenario
             info = scenario.problem.functions.compile_info
             record.update(time_build=time.perf_counter() - t0, cache_hit=getattr(info, "cache_hit", None),
                           time_compile=float(getattr(info, "time_compile", 0.0) or 0.0))
@@ -103,6 +112,34 @@ def run_task(task, out: str) -> dict:
         record["error"] = f"{type(exc).__name__}: {exc} ({lines[-2].strip() if len(lines) > 1 else ''})"
     record["time_task"] = time.perf_counter() - t0
     return record
+
+
+class _PeriodicSave:
+    """The solver callback of a task: keeps the best iterate and saves it every SAVE_EVERY seconds.
+
+    The save has status RUNNING, so a task whose worker is lost or cancelled leaves its
+    best controls for ``keyframe resume``; a batch re-runs such a task (it does not verify).
+    """
+
+    def __init__(self, task, path: Path):
+        self.task, self.path, self.scenario = task, path, None
+        self.best_u, self.best = None, np.inf
+        self.history, self.times, self.last = [], [], time.perf_counter()
+
+    def __call__(self, iterate) -> None:
+        self.history.append(float(iterate.objective))
+        self.times.append(float(iterate.time))
+        if iterate.u is not None and iterate.objective < self.best:
+            self.best, self.best_u = float(iterate.objective), np.array(iterate.u)
+        if self.best_u is not None and time.perf_counter() - self.last > SAVE_EVERY:
+            scenario = self.scenario
+            result = Result.from_controls(scenario.problem, self.best_u, status="RUNNING",
+                                          solver=self.task.solver or scenario.solver_name, history=self.history,
+                                          history_time=self.times, iterations=max(len(self.history) - 1, 0),
+                                          wall_time=self.times[-1], stats={"batch": self.task.identity()},
+                                          metadata=scenario.record(), faces=scenario.faces)
+            save_result(result, self.path)
+            self.last = time.perf_counter()
 
 
 def result_record(result: Result) -> dict:
