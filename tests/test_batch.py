@@ -54,7 +54,13 @@ MAX_ITER = 6
 @pytest.fixture(scope="module")
 def client(tmp_path_factory):
     """A LocalCluster of 2 one-thread worker processes on 127.0.0.1, for the whole module."""
-    os.environ.setdefault("OCP_CACHE_DIR", str(tmp_path_factory.mktemp("cache")))
+    with pytest.MonkeyPatch.context() as mp:
+        if "OCP_CACHE_DIR" not in os.environ:  # the workers inherit it: keep them off the user's cache
+            mp.setenv("OCP_CACHE_DIR", str(tmp_path_factory.mktemp("cache")))
+        yield from _cluster()
+
+
+def _cluster():
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                       dashboard_address=":0", silence_logs=40) as cluster, Client(cluster) as c:
         yield c
