@@ -119,7 +119,8 @@ def plot_overview(records: list[dict], path=None):
     floor = min(finite) / 3 if finite and min(finite) > 0 else 1e-12
     for i, r in enumerate(records):
         if not ok(r):
-            ax_phi.plot(i, floor, "x", color="0.5", ms=8)
+            label = "failed or cancelled" if not any(not ok(q) for q in records[:i]) else None
+            ax_phi.plot(i, floor, "x", color="0.5", ms=8, label=label)
             ax_err.plot(i, 0.5, "x", color="0.5", ms=8, transform=ax_err.get_xaxis_transform())
             continue
         color = "tab:red" if r["task"] in best else "tab:blue"
@@ -140,6 +141,8 @@ def plot_overview(records: list[dict], path=None):
     errs = [e for r in records if ok(r) for e in r.get("keyframe_errors", ())]
     if errs and min(errs) > 0:
         ax_err.set_yscale("log")
+    if any(not ok(r) for r in records):
+        ax_phi.legend(fontsize=7, loc="best", framealpha=0.9)
     ax_phi.set_ylabel("objective φ")
     ax_err.set_ylabel("keyframe errors [m]")
     title = f"batch of {n} tasks: {sum(ok(r) for r in records)} finished"
