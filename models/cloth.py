@@ -27,12 +27,26 @@ update (inside the linear system for the implicit integrator, see
 
 Implicit integration
 --------------------
-``linear_solver`` is the sparse solver of the implicit step: "ldl" (default,
-sparse LDLᵀ) or "qr" / "csparse" (LU). "ldl" needs a symmetric system, so
-with it ∂F/∂x is replaced by its symmetric part ½(K + Kᵀ); only the position
-derivative of the damping (and obstacle friction) forces is not symmetric, so
-without damping both are the same. "qr" and "csparse" use ∂F/∂x exactly (they
-factorize a few times slower).
+``linear_solver`` is the solver of the implicit step's linear system
+A Δv = b (:mod:`models.integrators`, :mod:`models.linear_solve`):
+
+* "cg" (default): preconditioned conjugate gradients with a fixed iteration
+  count, chosen from an estimate of the condition number (stiffness, damping,
+  masses, obstacles, dt) for the relative residual ``cg_tolerance`` (default
+  1e-10), or given as ``cg_iterations``. Needs symmetric positive definite A,
+  so ∂F/∂x is replaced by its symmetric part ½(K + Kᵀ), as for "ldl". Cheapest
+  by far at dt ≈ 0.01 s, where A is close to the mass matrix; the residual of
+  every step of a rollout is checked by :meth:`Cloth.linear_residuals`.
+* "ldl": sparse LDLᵀ, a direct solve of the same symmetrised system. Exact
+  whatever the conditioning, but its factorisation grows fast with size.
+* "qr" (and "csparse", VM only): a direct solve with the exact, non-symmetric
+  ∂F/∂x. The symmetrisation drops the skew part of the position derivative
+  of the damping forces (spring damping, obstacle damping and friction), so
+  "cg"/"ldl" and "qr" are slightly different integrators: without damping
+  they agree, with damping in contact their trajectories and gradients
+  differ (by up to tens of per cent in the gradient). Use "qr" when that
+  skew part matters, "ldl" for a stiff symmetric system (CG would need more
+  than :data:`models.linear_solve.MAX_CG_ITERATIONS` iterations; the step warns).
 
 ``implicit_families`` are the spring families whose Jacobians enter the
 implicit system (default all three). A family left out is integrated
@@ -46,6 +60,7 @@ Self-collision is not modelled.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import ClassVar
@@ -55,9 +70,10 @@ import numpy as np
 import scipy.sparse as sps
 from numpy.typing import ArrayLike
 
-from . import _checks, mesh, springs
+from . import _checks, linear_solve, mesh, springs
 from .cloth_forces import ClothForces
-from .integrators import LINEAR_SOLVERS, linearized_implicit_euler, symplectic_euler
+from .cloth_implicit import ClothBlocks
+from .integrators import LINEAR_SOLVERS, SYMMETRIC_SOLVERS, implicit_system, linearized_implicit_euler, symplectic_euler
 from .obstacles import Obstacle
 
 __all__ = ["Cloth", "INTEGRATORS", "SPRING_FAMILIES"]
@@ -126,8 +142,11 @@ class Cloth:
     obstacles : sequence of :mod:`models.obstacles` obstacles.
     integrator : "symplectic_euler" (default) or "implicit_euler" (linearized
         backward Euler, Baraff & Witkin 1998; :mod:`models.integrators`).
-    linear_solver : "ldl" (default), "qr" or "csparse", the sparse solver of
+    linear_solver : "cg" (default), "ldl", "qr" or "csparse", the solver of
         the implicit step (module docstring).
+    cg_tolerance : relative residual ‖b − A Δv‖/‖b‖ the "cg" iteration count aims at.
+    cg_iterations : None (chosen from the condition estimate) or a fixed count >= 1.
+    preconditioner : "jacobi" (default) or "block_jacobi" (3 × 3 blocks), for "cg".
     implicit_families : the spring families integrated implicitly by
         "implicit_euler" (default all three; module docstring).
     grid_shape : (rows, cols) for a grid cloth (set by :meth:`grid`), else None.
@@ -157,7 +176,10 @@ class Cloth:
     drag: float = 0.0
     obstacles: tuple = ()
     integrator: str = "symplectic_euler"
-    linear_solver: str = "ldl"
+    linear_solver: str = "cg"
+    cg_tolerance: float = 1e-10
+    cg_iterations: int | None = None
+    preconditioner: str = "jacobi"
     implicit_families: tuple = SPRING_FAMILIES
     grid_shape: tuple | None = None
     masses: np.ndarray = field(init=False, repr=False)
@@ -213,6 +235,10 @@ class Cloth:
         _set(self, "obstacles", _obstacles(self.obstacles))
         _choice("integrator", self.integrator, INTEGRATORS)
         _choice("linear_solver", self.linear_solver, LINEAR_SOLVERS)
+        _choice("preconditioner", self.preconditioner, linear_solve.PRECONDITIONERS)
+        _set(self, "cg_tolerance", _checks.real("cg_tolerance", self.cg_tolerance, positive=True))
+        if self.cg_iterations is not None:
+            _set(self, "cg_iterations", _checks.integer("cg_iterations", self.cg_iterations, minimum=1))
         _set(self, "implicit_families", _families(self.implicit_families))
         if self.grid_shape is not None:
             rows, cols = (int(s) for s in self.grid_shape)
@@ -287,8 +313,54 @@ class Cloth:
         dt = _checks.real("dt", dt, positive=True)
         if self.integrator == "symplectic_euler":
             return symplectic_euler(self._forces.force, self.masses, self.dim, dt, self.pinned)
+        iterations = self.cg_iteration_count(dt) if self.linear_solver == "cg" else 1
+        blocks = ClothBlocks(self._forces, self.pinned, dt)
         return linearized_implicit_euler(self._forces.linearize, self.masses, self.dim, dt, self.pinned,
-                                         self.linear_solver)
+                                         self.linear_solver, iterations, self.preconditioner, blocks)
+
+    def condition_estimate(self, dt: float) -> float:
+        """Upper estimate of κ of the implicit system after Jacobi scaling
+        (:func:`models.linear_solve.condition_estimate`)."""
+        k_sum, c_sum = self._forces.load_sums()
+        return linear_solve.condition_estimate(self.masses, k_sum, c_sum, _checks.real("dt", dt, positive=True))
+
+    def cg_iteration_count(self, dt: float) -> int:
+        """CG iterations per solve at step ``dt``: ``cg_iterations``, or enough for ``cg_tolerance``
+        at :meth:`condition_estimate`. Warns when a direct solver is likely cheaper."""
+        if self.cg_iterations is not None:
+            return self.cg_iterations
+        kappa = self.condition_estimate(dt)
+        n = linear_solve.cg_iterations(kappa, self.cg_tolerance)
+        if n > linear_solve.MAX_CG_ITERATIONS:
+            warnings.warn(f"the implicit system is stiff (condition estimate {kappa:.3g} at dt={dt:g} s): CG needs "
+                          f"{n} iterations per solve for cg_tolerance={self.cg_tolerance:g}. Use "
+                          "linear_solver='ldl' (a direct solve), a smaller dt, or set cg_iterations",
+                          RuntimeWarning, stacklevel=3)
+        return n
+
+    def linear_residuals(self, q, forces, dt: float, warn: bool = True) -> np.ndarray:
+        """(n_steps,) relative residuals ‖b − A Δv‖/‖b‖ of the implicit steps of a rollout.
+
+        q : (n_steps+1, n_state) states q_0 … q_N (``Trajectory.q``).
+        forces : (n_steps, n_particles·3) the applied forces u_n [N].
+        Δv is read from the stored states, nothing is re-solved. With ``warn`` and
+        "cg", steps above ``cg_tolerance`` give one RuntimeWarning naming the worst.
+        """
+        if self.integrator != "implicit_euler":
+            raise ValueError("linear_residuals needs integrator='implicit_euler'")
+        q, u = np.asarray(q, float), np.asarray(forces, float)
+        if q.ndim != 2 or q.shape[1] != self.n_state or u.shape != (q.shape[0] - 1, self.n_state // 2):
+            raise ValueError(f"q must be (n_steps+1, {self.n_state}) and forces (n_steps, {self.n_state // 2}), "
+                             f"got {q.shape} and {u.shape}")
+        sys = implicit_system(self._forces.linearize, self.masses, self.dim, dt, self.pinned)
+        r = np.asarray(sys.residual.map(u.shape[0])(q[:-1].T, u.T, q[1:].T)).ravel()
+        worst = int(np.argmax(r)) if r.size else 0
+        if warn and self.linear_solver == "cg" and r.size and r[worst] > self.cg_tolerance:
+            warnings.warn(f"the CG solve of step {worst} reached a relative residual {r[worst]:.2e} > "
+                          f"cg_tolerance={self.cg_tolerance:g} ({int(np.sum(r > self.cg_tolerance))} steps miss it). "
+                          "Raise cg_iterations, use a smaller dt, preconditioner='block_jacobi' or "
+                          "linear_solver='ldl'", RuntimeWarning, stacklevel=2)
+        return r
 
     def max_stable_dt(self) -> float:
         """Estimate [s] of the largest dt the integrator keeps stable (inf if it needs none).
@@ -334,7 +406,7 @@ class Cloth:
         return ClothForces(springs=self.springs, stiffness=self.stiffness, damping=self.damping,
                            rest_lengths=self.rest_lengths, implicit=self._implicit_springs, masses=self.masses,
                            gravity=self._g, drag=self.drag, obstacles=self.obstacles,
-                           symmetric=self.linear_solver == "ldl", dim=self.dim)
+                           symmetric=self.linear_solver in SYMMETRIC_SOLVERS, dim=self.dim)
 
     def spring_kernel(self) -> ca.Function:
         """SX kernel ``(x_a, x_b, v_a, v_b, p) -> f_a`` of one spring, p = [k, c, L₀]; each (3,) [N]."""
@@ -363,7 +435,7 @@ class Cloth:
     def jacobians(self, x, v) -> tuple[sps.csc_matrix, sps.csc_matrix]:
         """Sparse K = ∂F/∂x [N/m] and D = ∂F/∂v [N s/m], (3n, 3n), at numeric x, v (n, 3).
 
-        These are the matrices the implicit step uses (with ``linear_solver="ldl"``,
+        These are the matrices the implicit step uses (with "cg" and "ldl",
         K is the symmetric part of ∂F/∂x).
         """
         return self._forces.numeric_jacobians(x, v)

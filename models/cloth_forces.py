@@ -189,6 +189,22 @@ class ClothForces:
             penalty += float(ca.sum2(kernel(x=x.T, v=v.T)["psi"]))
         return float(kinetic + spring + gravity + penalty)
 
+    def load_sums(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per particle Σ k [N/m] and Σ c [N s/m] of what enters the implicit system, each (n_particles,).
+
+        The implicit springs at each end, plus the stiffest obstacle's penalty k
+        and the largest obstacle damping + friction and the drag (a bound for
+        :func:`models.linear_solve.condition_estimate`).
+        """
+        n, imp = self.n_particles, self.implicit
+        k_sum, c_sum = np.zeros(n), np.zeros(n)
+        for end in (self.springs[imp, 0], self.springs[imp, 1]):
+            np.add.at(k_sum, end, self.stiffness[imp])
+            np.add.at(c_sum, end, self.damping[imp])
+        k_sum += max((ob.stiffness for ob in self.obstacles), default=0.0)
+        c_sum += self.drag + max((ob.damping + ob.friction for ob in self.obstacles), default=0.0)
+        return k_sum, c_sum
+
     def stable_dt(self, rest_positions: np.ndarray, explicit: np.ndarray, free: np.ndarray, *,
                   particle_forces: bool, safety: float) -> float:
         """``safety`` times an estimate [s] of symplectic Euler's stability limit (inf if none).

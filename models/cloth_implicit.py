@@ -1,0 +1,168 @@
+"""The implicit step of a cloth without an assembled matrix: per-spring blocks for CG and the reverse.
+
+For A = M − dt D − dt² K of :mod:`models.integrators`, every implicit spring s
+(a → b) contributes the 3 × 3 block H_s = dt G_v + dt² G_x (G = ∂f_a/∂x_b,
+∂f_a/∂v_b of :func:`models.springs.spring_linearization_kernel`) and every
+particle p the block H_p = dt J_v + dt² J_x of its drag and obstacle forces, so
+
+    (A y)_i = m_i y_i − Σ_{s ∋ i} ± H_s (y_b − y_a) − H_p y_p
+
+(+ at a, − at b). :meth:`ClothBlocks.operator` is this product (gathers of the
+end points, the mapped block kernel, one scatter product), O(n_springs); the
+diagonal blocks m_i I + Σ_{s∋i} H_s − H_p feed the preconditioners.
+
+:meth:`ClothBlocks.sigma_gradient` is the part of the step's reverse that
+depends on the state: the gradient of
+
+    σ = dt λᵀ F + dt² λᵀ K (v + Δv) + dt λᵀ D Δv         (λ, Δv held fixed)
+
+= Σ_s [−dt Δλᵀ f_s − dt² Δλᵀ G_x (Δv_s + ΔΔv_s) − dt Δλᵀ G_v ΔΔv_s] + Σ_p [dt λ_pᵀ f_p + …]
+(Δ = end b minus end a), one small SX kernel per spring and per particle, so
+the reverse never forms second derivatives of the assembled matrix.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from . import springs as spr
+from .cloth_forces import ClothForces
+from .kernels import scatter_matrix
+from .linear_solve import Operator
+
+__all__ = ["ClothBlocks"]
+
+
+def _block_apply(dim: int, n: int) -> ca.Function:
+    """``(B (dim², n), y (dim, n)) -> (dim, n)``: every column's dim × dim block (column-major) times y."""
+    B, y = ca.SX.sym("B", dim * dim), ca.SX.sym("y", dim)
+    return ca.Function("block_times", [B, y], [ca.mtimes(ca.reshape(B, dim, dim), y)]).map(n)
+
+
+@dataclass(frozen=True, eq=False)
+class ClothBlocks:
+    """Matrix-free implicit system of a cloth (module docstring).
+
+    forces : the cloth's :class:`models.cloth_forces.ClothForces`.
+    pinned : (k,) int pinned particles (identity rows and columns, zero right-hand side).
+    dt : step size [s].
+    """
+
+    forces: ClothForces
+    pinned: np.ndarray
+    dt: float
+
+    @property
+    def _n(self) -> int:
+        return self.forces.n_particles
+
+    @cached_property
+    def _ends(self):
+        cf = self.forces
+        imp = cf.implicit
+        exp = np.setdiff1d(np.arange(cf.springs.shape[0]), imp)
+        return imp, exp, cf.springs[imp, 0], cf.springs[imp, 1]
+
+    def _spring_difference(self, Y, ia, ib):
+        return Y[:, ib.tolist()] - Y[:, ia.tolist()]
+
+    def operator_data(self, x, v):
+        """(F (nd,), K v (nd,), data): the force, the product K v and the operator data
+        [vec(H_s) (dim²·n_implicit); vec(H_p) (dim²·n)] at MX x, v (nd,)."""
+        cf, dim, n, dt = self.forces, self.forces.dim, self._n, self.dt
+        imp, exp, ia, ib = self._ends
+        X, V = ca.reshape(x, dim, n), ca.reshape(v, dim, n)
+        F = cf._gravity_force()
+        Kv = ca.MX.zeros(dim * n, 1)
+        Hs = ca.MX.zeros(dim * dim, 0)
+        if imp.size:
+            lin = spr.spring_linearization_kernel(dim, cf.symmetric).map(imp.size)
+            Fs, Gx, Gv = lin(X[:, ia.tolist()], X[:, ib.tolist()], V[:, ia.tolist()], V[:, ib.tolist()],
+                             cf.spring_params(imp))
+            S = scatter_matrix(ia, ib, n)
+            F = F + ca.reshape(ca.mtimes(Fs, S), dim * n, 1)
+            dV = self._spring_difference(V, ia, ib)
+            Kv = Kv + ca.reshape(ca.mtimes(_block_apply(dim, imp.size)(Gx, dV), S), dim * n, 1)
+            Hs = dt * Gv + dt**2 * Gx
+        if exp.size:
+            F = F + cf._lifted_springs(exp)(x, v, cf.spring_params(exp))
+        Hp = ca.MX.zeros(dim * dim, n)
+        if cf._has_particle_forces:
+            Fp, Jx, Jv = cf.particle_kernel(linearize=True, symmetric=cf.symmetric).map(n)(X, V)
+            F = F + ca.reshape(Fp, dim * n, 1)
+            Kv = Kv + ca.reshape(_block_apply(dim, n)(Jx, V), dim * n, 1)
+            Hp = dt * Jv + dt**2 * Jx
+        return F, Kv, ca.vertcat(ca.vec(Hs), ca.vec(Hp))
+
+    @cached_property
+    def operator(self) -> Operator:
+        """The :class:`models.linear_solve.Operator` of A (pinned rows and columns the identity)."""
+        cf, dim, n = self.forces, self.forces.dim, self._n
+        imp, _, ia, ib = self._ends
+        ns = imp.size
+        data, y = ca.MX.sym("data", dim * dim * (ns + n)), ca.MX.sym("y", dim * n)
+        Hs, Hp = ca.reshape(data[:dim * dim * ns], dim * dim, ns), ca.reshape(data[dim * dim * ns:], dim * dim, n)
+        free = np.ones((dim, n))
+        free[:, self.pinned] = 0.0
+        P = ca.DM(free.ravel(order="F"))
+        m = ca.DM(np.repeat(cf.masses, dim))
+        yp = P * y
+        Y = ca.reshape(yp, dim, n)
+        Hy = ca.reshape(_block_apply(dim, n)(Hp, Y), dim * n, 1)
+        diag = ca.DM(np.outer(np.eye(dim).ravel(), cf.masses)) - Hp
+        if ns:
+            S = scatter_matrix(ia, ib, n)
+            h = _block_apply(dim, ns)(Hs, self._spring_difference(Y, ia, ib))
+            Hy = Hy + ca.reshape(ca.mtimes(h, S), dim * n, 1)
+            diag = diag + ca.mtimes(Hs, ca.fabs(S))
+        Ay = P * (m * yp - Hy) + (1 - P) * y
+        keep = np.ones(n)
+        keep[self.pinned] = 0.0
+        blocks = diag * ca.DM(np.tile(keep, (dim * dim, 1))) + ca.DM(np.outer(np.eye(dim).ravel(), 1 - keep))
+        return Operator(ca.Function("cloth_matvec", [data, y], [Ay], ["data", "y"], ["Ay"]),
+                        ca.Function("cloth_blocks", [data], [blocks], ["data"], ["blocks"]))
+
+    @cached_property
+    def _sigma_kernels(self):
+        """SX kernels of σ's gradient: per implicit spring, per explicit spring, per particle."""
+        cf, dim, dt = self.forces, self.forces.dim, self.dt
+        xa, xb, va, vb = (ca.SX.sym(s, dim) for s in ("x_a", "x_b", "v_a", "v_b"))
+        p, dl, ddv = ca.SX.sym("p", spr.N_PARAMS), ca.SX.sym("dlam", dim), ca.SX.sym("ddv", dim)
+        f, gx, gv = spr.spring_linearization_kernel(dim, cf.symmetric)(xa, xb, va, vb, p)
+        gx, gv = ca.reshape(gx, dim, dim), ca.reshape(gv, dim, dim)
+        s_imp = -dt * ca.dot(dl, f + dt * ca.mtimes(gx, vb - va + ddv) + ca.mtimes(gv, ddv))
+        s_exp = -dt * ca.dot(dl, spr.spring_force(xa, xb, va, vb, p))
+        args = [xa, xb, va, vb, p, dl, ddv]
+        kernels = [ca.Function(name, args, [ca.gradient(s, xb), ca.gradient(s, vb)])
+                   for name, s in (("sigma_spring", s_imp), ("sigma_spring_explicit", s_exp))]
+        x, v, lam, dv = (ca.SX.sym(s, dim) for s in ("x", "v", "lam", "dv"))
+        fp, jx, jv = cf.particle_kernel(linearize=True, symmetric=cf.symmetric)(x, v)
+        jx, jv = ca.reshape(jx, dim, dim), ca.reshape(jv, dim, dim)
+        s_p = dt * ca.dot(lam, fp + dt * ca.mtimes(jx, v + dv) + ca.mtimes(jv, dv))
+        kernels.append(ca.Function("sigma_particle", [x, v, lam, dv], [ca.gradient(s_p, x), ca.gradient(s_p, v)]))
+        return kernels
+
+    def sigma_gradient(self, x, v, lam, dv):
+        """(∂σ/∂x, ∂σ/∂v), each (nd,), at MX x, v (nd,) for fixed λ, Δv (nd,) (module docstring)."""
+        cf, dim, n = self.forces, self.forces.dim, self._n
+        imp, exp, _, _ = self._ends
+        X, V, L, DV = (ca.reshape(a, dim, n) for a in (x, v, lam, dv))
+        gx, gv = ca.MX.zeros(dim * n, 1), ca.MX.zeros(dim * n, 1)
+        for sel, kernel in ((imp, self._sigma_kernels[0]), (exp, self._sigma_kernels[1])):
+            if not sel.size:
+                continue
+            ia, ib = cf.springs[sel, 0], cf.springs[sel, 1]
+            ends = [M[:, e.tolist()] for M in (X, V) for e in (ia, ib)]
+            gxb, gvb = kernel.map(sel.size)(ends[0], ends[1], ends[2], ends[3], cf.spring_params(sel),
+                                            self._spring_difference(L, ia, ib), self._spring_difference(DV, ia, ib))
+            S = scatter_matrix(ia, ib, n)  # the gradient is +g at b and −g at a
+            gx = gx - ca.reshape(ca.mtimes(gxb, S), dim * n, 1)
+            gv = gv - ca.reshape(ca.mtimes(gvb, S), dim * n, 1)
+        if cf._has_particle_forces:
+            px, pv = self._sigma_kernels[2].map(n)(X, V, L, DV)
+            gx, gv = gx + ca.reshape(px, dim * n, 1), gv + ca.reshape(pv, dim * n, 1)
+        return gx, gv
