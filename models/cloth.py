@@ -27,26 +27,11 @@ update (inside the linear system for the implicit integrator, see
 
 Implicit integration
 --------------------
-``linear_solver`` is the solver of the implicit step's linear system
-A Δv = b (:mod:`models.integrators`, :mod:`models.linear_solve`):
-
-* "cg" (default): preconditioned conjugate gradients with a fixed iteration
-  count, chosen from an estimate of the condition number (stiffness, damping,
-  masses, obstacles, dt) for the relative residual ``cg_tolerance`` (default
-  1e-10), or given as ``cg_iterations``. Needs symmetric positive definite A,
-  so ∂F/∂x is replaced by its symmetric part ½(K + Kᵀ), as for "ldl". Cheapest
-  by far at dt ≈ 0.01 s, where A is close to the mass matrix; the residual of
-  every step of a rollout is checked by :meth:`Cloth.linear_residuals`.
-* "ldl": sparse LDLᵀ, a direct solve of the same symmetrised system. Exact
-  whatever the conditioning, but its factorisation grows fast with size.
-* "qr" (and "csparse", VM only): a direct solve with the exact, non-symmetric
-  ∂F/∂x. The symmetrisation drops the skew part of the position derivative
-  of the damping forces (spring damping, obstacle damping and friction), so
-  "cg"/"ldl" and "qr" are slightly different integrators: without damping
-  they agree, with damping in contact their trajectories and gradients
-  differ (by up to tens of per cent in the gradient). Use "qr" when that
-  skew part matters, "ldl" for a stiff symmetric system (CG would need more
-  than :data:`models.linear_solve.MAX_CG_ITERATIONS` iterations; the step warns).
+``linear_solver`` solves the step's system A Δv = b: "cg" (default;
+conjugate gradients, a fixed iteration count from a condition estimate),
+"ldl" (direct, the same symmetrised system) or "qr" (direct, the exact
+non-symmetric ∂F/∂x). When to use which, and what the symmetrisation means:
+:mod:`models.cloth_implicit`.
 
 ``implicit_families`` are the spring families whose Jacobians enter the
 implicit system (default all three). A family left out is integrated
@@ -60,7 +45,6 @@ Self-collision is not modelled.
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import ClassVar
@@ -70,7 +54,7 @@ import numpy as np
 import scipy.sparse as sps
 from numpy.typing import ArrayLike
 
-from . import _checks, linear_solve, mesh, springs
+from . import _checks, cloth_implicit, linear_solve, mesh, springs
 from .cloth_forces import ClothForces
 from .cloth_implicit import ClothBlocks
 from .integrators import LINEAR_SOLVERS, SYMMETRIC_SOLVERS, implicit_system, linearized_implicit_euler, symplectic_euler
@@ -325,42 +309,22 @@ class Cloth:
         return linear_solve.condition_estimate(self.masses, k_sum, c_sum, _checks.real("dt", dt, positive=True))
 
     def cg_iteration_count(self, dt: float) -> int:
-        """CG iterations per solve at step ``dt``: ``cg_iterations``, or enough for ``cg_tolerance``
-        at :meth:`condition_estimate`. Warns when a direct solver is likely cheaper."""
+        """CG iterations per solve: ``cg_iterations``, or enough for ``cg_tolerance`` at
+        :meth:`condition_estimate` (:func:`models.cloth_implicit.iteration_count`)."""
         if self.cg_iterations is not None:
             return self.cg_iterations
-        kappa = self.condition_estimate(dt)
-        n = linear_solve.cg_iterations(kappa, self.cg_tolerance)
-        if n > linear_solve.MAX_CG_ITERATIONS:
-            warnings.warn(f"the implicit system is stiff (condition estimate {kappa:.3g} at dt={dt:g} s): CG needs "
-                          f"{n} iterations per solve for cg_tolerance={self.cg_tolerance:g}. Use "
-                          "linear_solver='ldl' (a direct solve), a smaller dt, or set cg_iterations",
-                          RuntimeWarning, stacklevel=3)
-        return n
+        return cloth_implicit.iteration_count(self.condition_estimate(dt), self.cg_tolerance, dt)
 
     def linear_residuals(self, q, forces, dt: float, warn: bool = True) -> np.ndarray:
-        """(n_steps,) relative residuals ‖b − A Δv‖/‖b‖ of the implicit steps of a rollout.
-
-        q : (n_steps+1, n_state) states q_0 … q_N (``Trajectory.q``).
-        forces : (n_steps, n_particles·3) the applied forces u_n [N].
-        Δv is read from the stored states, nothing is re-solved. With ``warn`` and
-        "cg", steps above ``cg_tolerance`` give one RuntimeWarning naming the worst.
-        """
+        """(n_steps,) residuals ‖b − A Δv‖/‖b‖ of a rollout's implicit steps, q (n_steps+1, n_state)
+        the states (``Trajectory.q``), forces (n_steps, n_particles·3) the applied u_n [N]
+        (:func:`models.cloth_implicit.step_residuals`; warns with "cg" above ``cg_tolerance``)."""
         if self.integrator != "implicit_euler":
             raise ValueError("linear_residuals needs integrator='implicit_euler'")
-        q, u = np.asarray(q, float), np.asarray(forces, float)
-        if q.ndim != 2 or q.shape[1] != self.n_state or u.shape != (q.shape[0] - 1, self.n_state // 2):
-            raise ValueError(f"q must be (n_steps+1, {self.n_state}) and forces (n_steps, {self.n_state // 2}), "
-                             f"got {q.shape} and {u.shape}")
+        dt = _checks.real("dt", dt, positive=True)
         sys = implicit_system(self._forces.linearize, self.masses, self.dim, dt, self.pinned)
-        r = np.asarray(sys.residual.map(u.shape[0])(q[:-1].T, u.T, q[1:].T)).ravel()
-        worst = int(np.argmax(r)) if r.size else 0
-        if warn and self.linear_solver == "cg" and r.size and r[worst] > self.cg_tolerance:
-            warnings.warn(f"the CG solve of step {worst} reached a relative residual {r[worst]:.2e} > "
-                          f"cg_tolerance={self.cg_tolerance:g} ({int(np.sum(r > self.cg_tolerance))} steps miss it). "
-                          "Raise cg_iterations, use a smaller dt, preconditioner='block_jacobi' or "
-                          "linear_solver='ldl'", RuntimeWarning, stacklevel=2)
-        return r
+        return cloth_implicit.step_residuals(sys, q, forces, self.cg_tolerance if warn and self.linear_solver == "cg"
+                                             else None)
 
     def max_stable_dt(self) -> float:
         """Estimate [s] of the largest dt the integrator keeps stable (inf if it needs none).

@@ -19,22 +19,51 @@ depends on the state: the gradient of
 = Σ_s [−dt Δλᵀ f_s − dt² Δλᵀ G_x (Δv_s + ΔΔv_s) − dt Δλᵀ G_v ΔΔv_s] + Σ_p [dt λ_pᵀ f_p + …]
 (Δ = end b minus end a), one small SX kernel per spring and per particle, so
 the reverse never forms second derivatives of the assembled matrix.
+
+Which linear solver
+-------------------
+``linear_solver`` is the solver of the implicit step's linear system
+A Δv = b (:mod:`models.integrators`, :mod:`models.linear_solve`):
+
+* "cg" (default): preconditioned conjugate gradients with a fixed iteration
+  count, chosen from an estimate of the condition number (stiffness, damping,
+  masses, obstacles, dt) for the relative residual ``cg_tolerance`` (default
+  1e-10), or given as ``cg_iterations``. Needs symmetric positive definite A,
+  so ∂F/∂x is replaced by its symmetric part ½(K + Kᵀ), as for "ldl". Cheapest
+  by far at dt ≈ 0.01 s, where A is close to the mass matrix; the residual of
+  every step of a rollout is checked by :meth:`models.Cloth.linear_residuals`.
+* "ldl": sparse LDLᵀ, a direct solve of the same symmetrised system. Exact
+  whatever the conditioning, but its factorisation grows fast with size.
+* "qr" (and "csparse", VM only): a direct solve with the exact, non-symmetric
+  ∂F/∂x. The symmetrisation drops the skew part of the position derivative
+  of the damping forces (spring damping, obstacle damping and friction), so
+  "cg"/"ldl" and "qr" are slightly different integrators: without damping
+  they agree, with damping in contact their trajectories and gradients
+  differ (by up to tens of per cent in the gradient). Use "qr" when that
+  skew part matters, "ldl" for a stiff symmetric system (CG would need more
+  than :data:`models.linear_solve.MAX_CG_ITERATIONS` iterations; the step warns).
+
+The iteration count is fixed when the step is built (a static graph for AD
+and code generation); the iteration counts and costs for stiffer cloth are
+in benchmarks/implicit.py and benchmarks/results.md.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from functools import cached_property
 
 import casadi as ca
 import numpy as np
 
+from . import linear_solve
 from . import springs as spr
 from .cloth_forces import ClothForces
 from .kernels import scatter_matrix
 from .linear_solve import Operator
 
-__all__ = ["ClothBlocks"]
+__all__ = ["ClothBlocks", "iteration_count", "step_residuals"]
 
 
 def _block_apply(dim: int, n: int) -> ca.Function:
@@ -166,3 +195,37 @@ class ClothBlocks:
             px, pv = self._sigma_kernels[2].map(n)(X, V, L, DV)
             gx, gv = gx + ca.reshape(px, dim * n, 1), gv + ca.reshape(pv, dim * n, 1)
         return gx, gv
+
+
+def iteration_count(kappa: float, rtol: float, dt: float) -> int:
+    """CG iterations for relative residual ``rtol`` at condition estimate κ
+    (:func:`models.linear_solve.cg_iterations`); a RuntimeWarning above
+    :data:`models.linear_solve.MAX_CG_ITERATIONS`, where a direct solve is cheaper."""
+    n = linear_solve.cg_iterations(kappa, rtol)
+    if n > linear_solve.MAX_CG_ITERATIONS:
+        warnings.warn(f"the implicit system is stiff (condition estimate {kappa:.3g} at dt={dt:g} s): CG needs "
+                      f"{n} iterations per solve for cg_tolerance={rtol:g}. Use linear_solver='ldl' (a direct "
+                      "solve), a smaller dt, or set cg_iterations", RuntimeWarning, stacklevel=4)
+    return n
+
+
+def step_residuals(system, q, forces, tol: float | None) -> np.ndarray:
+    """(N,) ‖b − A Δv‖/‖b‖ of every step (:attr:`models.integrators.ImplicitSystem.residual`).
+
+    q : (N+1, n_state) states.  forces : (N, nd) applied forces u_n [N].
+    tol : None, or the tolerance above which one RuntimeWarning names the worst step.
+    Δv = P(v_{n+1} − v_n) is read from the stored states and A, b are assembled
+    anew (not the CG's operator): nothing is re-solved.
+    """
+    q, u = np.asarray(q, dtype=float), np.asarray(forces, dtype=float)
+    nd = system.free.size
+    if q.ndim != 2 or q.shape[1] != 2 * nd or u.shape != (q.shape[0] - 1, nd):
+        raise ValueError(f"q must be (n_steps+1, {2 * nd}) and forces (n_steps, {nd}), got {q.shape} and {u.shape}")
+    r = np.asarray(system.residual.map(u.shape[0])(q[:-1].T, u.T, q[1:].T)).ravel()
+    if tol is not None and r.size and r.max() > tol:
+        worst = int(np.argmax(r))
+        warnings.warn(f"the CG solve of step {worst} reached a relative residual {r[worst]:.2e} > "
+                      f"cg_tolerance={tol:g} ({int(np.sum(r > tol))} of {r.size} steps miss it). Raise "
+                      "cg_iterations, use a smaller dt, preconditioner='block_jacobi' or linear_solver='ldl'",
+                      RuntimeWarning, stacklevel=3)
+    return r

@@ -91,9 +91,31 @@ def code_generator(name: str, *, with_header: bool) -> ca.CodeGenerator:
                                    "verbose": False})
 
 
+#: [bytes] the most a generated function may keep in local arrays on the C stack. CasADi's
+#: ``ldl`` puts its factor there (``casadi_real lt[nnz(L)]``: 7.4 MiB for a 50×50 cloth), which
+#: crashes the process (SIGSEGV) beyond the thread's stack (8 MiB on Linux, less in threads).
+STACK_LIMIT = 1 << 20
+_STACK_ARRAYS = re.compile(r"^\s+casadi_real ((?:\w+\[\d+\](?:, )?)+);", re.M)
+_ARRAY = re.compile(r"(\w+)\[(\d+)\]")
+
+
+def stack_arrays(source: str) -> str:
+    """The local ``casadi_real`` arrays of ``source`` over :data:`STACK_LIMIT` bytes ("" if none)."""
+    found = []
+    for decl in _STACK_ARRAYS.finditer(source):
+        arrays = _ARRAY.findall(decl.group(1))
+        size = 8 * sum(int(n) for _, n in arrays)
+        if size > STACK_LIMIT:
+            found.append(f"{size / 2**20:.1f} MiB of local arrays on the C stack "
+                         f"({', '.join(f'{a}[{n}]' for a, n in arrays)}), over the {STACK_LIMIT >> 20} MiB limit")
+    return "; ".join(sorted(set(found)))
+
+
 def unsupported_parts(source: str) -> str:
-    """The parts CasADi could not generate, from its ``#error`` lines ("; "-joined, "" if none)."""
-    return "; ".join(sorted(set(_UNSUPPORTED.findall(source))))
+    """The parts CasADi could not generate, from its ``#error`` lines, and local arrays too large
+    for the C stack (:func:`stack_arrays`) ("; "-joined, "" if none)."""
+    return "; ".join(sorted(set(_UNSUPPORTED.findall(source)))
+                     + ([stack_arrays(source)] if stack_arrays(source) else []))
 
 
 def _check_problem(problem, caller: str) -> None:
@@ -196,7 +218,8 @@ def compile_problem(problem: KeyframeProblem, *, compiler=None, flags=None, cach
         reason = f"CasADi cannot generate C for part of this problem ({unsupported})"
         return _fallback(problem, CompileInfo(compiled=False, flags=flags, reason=reason,
                                               time_generate=time_generate),
-                         ". For a cloth, use linear_solver='ldl' or 'qr', which can be generated.")
+                         ". For a cloth, use linear_solver='cg' (the default) or 'qr', which can be generated "
+                         "at any size.")
 
     folder, persistent = cache.usable_dir(cache_dir)
     key = cache.make_key(source, cache.compiler_identity(tuple(argv)), flags, cache.cpu_identity())

@@ -99,7 +99,7 @@ def export(problem: KeyframeProblem, folder, u=None, *, name: str = "keyframe") 
     unsupported = unsupported_parts(cg.dump())
     if unsupported:
         raise ValueError(f"CasADi cannot generate C for part of this problem ({unsupported}); the "
-                         "export would not compile. For a cloth, use linear_solver='ldl' or 'qr'.")
+                         "export would not compile. For a cloth, use linear_solver='cg' (the default) or 'qr'.")
     path = _writable_folder(folder)
     cg.generate(str(path) + "/")
     files = {"source": path / f"{name}.c", "header": path / f"{name}.h", "main": path / "main.c",
