@@ -475,6 +475,24 @@ def markdown(results: list[dict], info: dict, repeats: int) -> str:
     return t
 
 
+# ---------------------------------------------------------------------------- implicit cloth (issue 11)
+def implicit_targets(repeats: int) -> str:
+    """The speed-target rows of the implicit cloth-50 (``benchmarks/implicit.py``), as markdown.
+
+    Implicit φ+∇φ through ``compile().objective_and_gradient`` against the compiled
+    symplectic φ+∇φ of the same cloth and the scipy SuperLU reference with stored
+    factors, all in this process, and the compile time.
+    """
+    import implicit  # benchmarks/implicit.py, next to this script
+
+    rows, fig = implicit.targets_table(repeats)
+    return ("## Implicit cloth-50 (issue 11)\n\n| target | measured | met |\n|---|---|---|\n"
+            + "".join(f"| {a} | {b} | {'yes' if c else 'NO'} |\n" for a, b, c in rows)
+            + f"\nφ+∇φ CPU s: implicit {fig['implicit']:.3f}, symplectic {fig['symplectic']:.3f}, "
+              f"scipy reference {fig['scipy']:.3f}; CG iterations {fig['iterations']}; "
+              f"gradient vs reference {fig['grad_vs_ref']:.1e}.\n")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="all", choices=(*SCENARIOS, "all"))
@@ -483,6 +501,7 @@ def main(argv=None) -> int:
     ap.add_argument("--lbfgs-iterations", type=int, default=25, help="L-BFGS iterations (default 25)")
     ap.add_argument("--out", default=str(REPO / "benchmarks" / "results.md"))
     ap.add_argument("--json", default=None, help="also write the raw numbers to this JSON file")
+    ap.add_argument("--implicit", action="store_true", help="also the implicit cloth-50 targets (issue 11)")
     ap.add_argument("--_memory", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args._memory:
@@ -493,6 +512,8 @@ def main(argv=None) -> int:
     names = SCENARIOS if args.scenario == "all" else (args.scenario,)
     results = [run_scenario(n, args.repeats, args.lbfgs_iterations, args.vm_repeats) for n in names]
     text = markdown(results, machine(), args.repeats)
+    if args.implicit:
+        text += "\n" + implicit_targets(args.repeats)
     print("\n" + text)
     Path(args.out).write_text(f"# Benchmark results\n\nWritten by `python benchmarks/run.py "
                               f"--scenario {args.scenario} --repeats {args.repeats}`.\n\n" + text)
