@@ -303,10 +303,10 @@ class Cloth:
                                          self.linear_solver, iterations, self.preconditioner, blocks)
 
     def condition_estimate(self, dt: float) -> float:
-        """Upper estimate of κ of the implicit system after Jacobi scaling
-        (:func:`models.linear_solve.condition_estimate`)."""
-        k_sum, c_sum = self._forces.load_sums()
-        return linear_solve.condition_estimate(self.masses, k_sum, c_sum, _checks.real("dt", dt, positive=True))
+        """Estimate of κ of the implicit system after Jacobi scaling, from the springs' rest directions
+        (:func:`models.linear_solve.condition_estimate`, :meth:`models.cloth_forces.ClothForces.load_bounds`)."""
+        k, c = self._forces.load_bounds(self.rest_positions, cloth_implicit.STRETCH_ALLOWANCE)
+        return linear_solve.condition_estimate(self.masses, k, c, _checks.real("dt", dt, positive=True))
 
     def cg_iteration_count(self, dt: float) -> int:
         """CG iterations per solve: ``cg_iterations``, or enough for ``cg_tolerance`` at

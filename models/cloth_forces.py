@@ -189,21 +189,22 @@ class ClothForces:
             penalty += float(ca.sum2(kernel(x=x.T, v=v.T)["psi"]))
         return float(kinetic + spring + gravity + penalty)
 
-    def load_sums(self) -> tuple[np.ndarray, np.ndarray]:
-        """Per particle Σ k [N/m] and Σ c [N s/m] of what enters the implicit system, each (n_particles,).
+    def load_bounds(self, rest_positions: np.ndarray, stretch_allowance: float) -> tuple[np.ndarray, np.ndarray]:
+        """Per particle bounds [N/m], [N s/m] of the largest eigenvalue of its rows of −K and −D, each (n,).
 
-        The implicit springs at each end, plus the stiffest obstacle's penalty k
-        and the largest obstacle damping + friction and the drag (a bound for
-        :func:`models.linear_solve.condition_estimate`).
+        The implicit springs' rest-direction matrices Σ_s 2 k_s d̂_s d̂_sᵀ (and with c_s) of
+        :func:`models.springs.rest_mode_matrices` at ``rest_positions`` (n, dim), the stiffness
+        times ``stretch_allowance`` (≥ 1, room for the transverse stiffness k (1 − L₀/L) of
+        stretched springs), plus the stiffest obstacle's penalty k, and the drag and the largest
+        obstacle damping + friction (for :func:`models.linear_solve.condition_estimate`).
         """
-        n, imp = self.n_particles, self.implicit
-        k_sum, c_sum = np.zeros(n), np.zeros(n)
-        for end in (self.springs[imp, 0], self.springs[imp, 1]):
-            np.add.at(k_sum, end, self.stiffness[imp])
-            np.add.at(c_sum, end, self.damping[imp])
-        k_sum += max((ob.stiffness for ob in self.obstacles), default=0.0)
-        c_sum += self.drag + max((ob.damping + ob.friction for ob in self.obstacles), default=0.0)
-        return k_sum, c_sum
+        imp = self.implicit
+        K, C = spr.rest_mode_matrices(rest_positions, self.springs[imp, 0], self.springs[imp, 1],
+                                      self.rest_lengths[imp], self.stiffness[imp], self.damping[imp])
+        k = stretch_allowance * np.linalg.eigvalsh(K)[:, -1] + max((ob.stiffness for ob in self.obstacles), default=0.0)
+        c = np.linalg.eigvalsh(C)[:, -1] + self.drag + max((ob.damping + ob.friction for ob in self.obstacles),
+                                                           default=0.0)
+        return k, c
 
     def stable_dt(self, rest_positions: np.ndarray, explicit: np.ndarray, free: np.ndarray, *,
                   particle_forces: bool, safety: float) -> float:

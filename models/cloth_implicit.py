@@ -63,7 +63,11 @@ from .cloth_forces import ClothForces
 from .kernels import scatter_matrix
 from .linear_solve import Operator
 
-__all__ = ["ClothBlocks", "iteration_count", "step_residuals"]
+__all__ = ["STRETCH_ALLOWANCE", "ClothBlocks", "iteration_count", "step_residuals"]
+
+#: Factor on the springs' rest-direction stiffness in the condition estimate: room for the
+#: transverse stiffness k (1 − L₀/L) of springs stretched by up to 25 %.
+STRETCH_ALLOWANCE = 1.25
 
 
 def _block_apply(dim: int, n: int) -> ca.Function:

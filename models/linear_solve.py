@@ -170,20 +170,19 @@ def direct_solve(pattern: Pattern, a, b, solver: str, transpose: bool = False):
     return ca.solve(A.T if transpose else A, b, solver)
 
 
-def condition_estimate(masses: np.ndarray, stiffness_sum: np.ndarray, damping_sum: np.ndarray,
+def condition_estimate(masses: np.ndarray, stiffness_bound: np.ndarray, damping_bound: np.ndarray,
                        dt: float) -> float:
-    """Upper estimate of κ(M⁻¹ A) for A = M − dt D − dt² K with symmetric K.
+    """Estimate of κ(M⁻¹ A) for A = M − dt D − dt² K with symmetric K.
 
-    masses : (n,) m_i [kg].  stiffness_sum, damping_sum : (n,) Σ k [N/m] and Σ c [N s/m]
-    of everything acting on particle i (its springs, the obstacles' penalty
-    stiffness and damping, drag). By Gershgorin, with each spring block's norm
-    at most its k (or c), the eigenvalues of A lie in
-    [m_min, max_i m_i + 2 (dt c_i + dt² k_i)], so after Jacobi scaling
-    κ ≤ 1 + 2 max_i (dt c_i + dt² k_i) / m_i (compressed springs, which can make
+    masses : (n,) m_i [kg].  stiffness_bound, damping_bound : (n,) bounds k_i [N/m] and
+    c_i [N s/m] of the largest eigenvalue of particle i's rows of −K and −D
+    (Gershgorin: its diagonal block plus the norms of its off-diagonal blocks).
+    The eigenvalues of A then lie in [m_min, max_i m_i + dt c_i + dt² k_i], so
+    κ ≤ 1 + max_i (dt c_i + dt² k_i) / m_i (compressed springs, which can make
     the stiffness indefinite, are not counted).
     """
-    load = (dt * np.asarray(damping_sum) + dt**2 * np.asarray(stiffness_sum)) / np.asarray(masses)
-    return float(1.0 + 2.0 * np.max(load, initial=0.0))
+    load = (dt * np.asarray(damping_bound) + dt**2 * np.asarray(stiffness_bound)) / np.asarray(masses)
+    return float(1.0 + np.max(load, initial=0.0))
 
 
 def cg_iterations(kappa: float, rtol: float) -> int:
