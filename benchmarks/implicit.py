@@ -51,6 +51,7 @@ import scipy.sparse.linalg as spla  # noqa: E402
 
 import models  # noqa: E402
 import ocp  # noqa: E402
+from models.cloth_implicit import ClothBlocks  # noqa: E402
 from models.integrators import implicit_system  # noqa: E402
 from ocp.objective import applied_forces, objective_of_states  # noqa: E402
 
@@ -110,10 +111,12 @@ def _external(name: str, fns: list[ca.Function], folder: str) -> dict:
 class ScipyReference:
     """φ and ∇φ of an implicit-cloth problem with SuperLU and stored factors (the direct reference).
 
-    The system (a, b) and the σ-gradient are the model's own expressions in
-    compiled C; each step's A is factorised once by ``scipy.sparse.linalg.splu``
-    in the forward sweep, the factor is kept, and the backward sweep does one
-    transposed solve with it per step (module docstring of :mod:`models.integrators`).
+    The assembled system (a, b) and the σ-gradient kernels are the model's own
+    expressions in compiled C; each step's A is factorised once by
+    ``scipy.sparse.linalg.splu`` (SuperLU, MMD on AᵀA + A, the ordering for a
+    symmetric pattern) in the forward sweep, the factor is kept, and the
+    backward sweep does one transposed solve with it per step (module
+    docstring of :mod:`models.integrators`).
     """
 
     def __init__(self, prob, folder: str):
@@ -127,8 +130,9 @@ class ScipyReference:
         q, u = ca.MX.sym("q", n_state), ca.MX.sym("u", self.nd)
         lam, dv = ca.MX.sym("lam", self.nd), ca.MX.sym("dv", self.nd)
         a, b = sys.system(q, u)
-        seed = ca.vertcat(-lam[pat.rows.tolist()] * dv[pat.cols.tolist()], lam)
-        sigma = ca.Function("ref_sigma", [q, u, lam, dv], [ca.jtimes(ca.vertcat(a, b), q, seed, True)])
+        blocks = ClothBlocks(cloth._forces, cloth.pinned, dt)  # the step's own σ-gradient kernels
+        sigma = ca.Function("ref_sigma", [q, u, lam, dv],
+                            [ca.vertcat(*blocks.sigma_gradient(q[:self.nd], q[self.nd:], lam, dv))])
         system = ca.Function("ref_system", [q, u], [a, b])
         us = ca.MX.sym("u_all", prob.n_controls)
         forces = applied_forces(prob, us)
@@ -151,7 +155,7 @@ class ScipyReference:
         for i in range(N):
             a, b = f["ref_system"](Q[:, i], U[:, i])
             A = sps.csc_matrix((np.asarray(a).ravel(), self.csc[1], self.csc[0]), shape=(nd, nd))
-            lu = spla.splu(A)
+            lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A")
             lus.append(lu)
             dv = lu.solve(np.asarray(b).ravel())
             v_next = P * (Q[nd:, i] + dv)
