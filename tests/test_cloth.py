@@ -203,7 +203,7 @@ def obstacle_cloth(**params):
     return models.Cloth.grid(4, 4, obstacles=obstacles, drag=0.05, **params)
 
 
-@pytest.mark.parametrize("solver", ["qr", "ldl"])
+@pytest.mark.parametrize("solver", ["qr", "ldl", "cg"])
 def test_jacobians_are_the_exact_derivatives(solver):
     cloth = obstacle_cloth(linear_solver=solver)
     rng = np.random.default_rng(0)
@@ -214,16 +214,16 @@ def test_jacobians_are_the_exact_derivatives(solver):
     F = cloth.force(xs, vs)
     dense = ca.Function("J", [xs, vs], [ca.jacobian(F, xs), ca.jacobian(F, vs)])
     Kd, Dd = (np.asarray(a) for a in dense(x.ravel(), v.ravel()))
-    if solver == "ldl":
-        Kd = 0.5 * (Kd + Kd.T)  # "ldl" uses the symmetric part of ∂F/∂x
+    if solver != "qr":
+        Kd = 0.5 * (Kd + Kd.T)  # "ldl" and "cg" use the symmetric part of ∂F/∂x
     K, D = cloth.jacobians(x, v)
     scale = np.abs(Kd).max()
     assert np.abs(K.toarray() - Kd).max() <= 1e-12 * scale
     assert np.abs(D.toarray() - Dd).max() <= 1e-12 * np.abs(Dd).max()
-    assert np.abs(K - K.T).max() <= 1e-12 * scale if solver == "ldl" else True
+    assert np.abs(K - K.T).max() <= 1e-12 * scale if solver != "qr" else True
 
 
-@pytest.mark.parametrize("solver", ["qr", "ldl"])
+@pytest.mark.parametrize("solver", ["qr", "ldl", "cg"])
 def test_implicit_step_is_the_linearized_backward_euler_formula(solver):
     """(M − dt D − dt² K) Δv = dt (F + dt K v + u) on the free coordinates, Δv = 0 on the pinned."""
     cloth = obstacle_cloth(integrator="implicit_euler", linear_solver=solver, pinned=[0, 3, 6])
@@ -311,7 +311,7 @@ def contact_problem(integrator, solver="ldl"):
 
 
 @pytest.mark.parametrize("integrator, solver", [("symplectic_euler", "ldl"), ("implicit_euler", "ldl"),
-                                                ("implicit_euler", "qr")])
+                                                ("implicit_euler", "qr"), ("implicit_euler", "cg")])
 def test_gradient_matches_central_differences_in_contact(integrator, solver):
     problem = contact_problem(integrator, solver)
     traj = problem.simulate()
