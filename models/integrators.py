@@ -32,10 +32,12 @@ q_{n+1} = [x'; v'], with w = v̄' + dt x̄', P the mask of free coordinates and
     σ(q, u) = λᵀ b(q, u) − λᵀ A(q) Δv               (λ, Δv held fixed)
     q̄ = [x̄'; P w] + ∂σ/∂q,      ū = ∂σ/∂u = dt P λ
 
-This is the exact adjoint of the linear solve; with "cg" it is exact for the
-system CG solves to its tolerance (λ is itself a CG solve on Aᵀ = A). The
-products A y and λᵀ A Δv are gathers over the nonzeros, so the reverse costs
-O(nnz), never O(nd²).
+This is the exact adjoint of the linear solve; with "cg" it is exact up to
+the CG tolerance (λ is itself a CG solve on Aᵀ = A). With ``blocks`` (a cloth's
+:class:`models.cloth_implicit.ClothBlocks`) A y and ∂σ/∂q are per-spring
+kernels; without, A y and λᵀ A Δv are gathers over the assembled nonzeros.
+Either way the reverse costs O(nnz), never O(nd²). Its own derivatives (for
+exact Hessians) are CasADi's AD of this reverse.
 """
 
 from __future__ import annotations

@@ -83,7 +83,7 @@ def test_multiple_shooting_nlp_layout_and_feasible_start():
 
 
 def test_multiple_shooting_with_an_implicit_cloth_step_that_cannot_expand():
-    problem = cloth_problem("implicit_euler", n=3, n_steps=8)
+    problem = helpers.cloth(3, 8, "implicit_euler", linear_solver="ldl")
     assert not expanded_step(problem.step).is_a("SXFunction")              # the sparse solve stays MX
     a = ocp.solve(problem, METHODS["lbfgs"])
     b = ocp.solve(problem, METHODS["ipopt-ms"])
@@ -100,6 +100,13 @@ def test_multiple_shooting_with_control_maps_and_bounds(controls):
     ss, ms = ocp.solve(bounded, METHODS["lbfgs"]), ocp.solve(bounded, METHODS["ipopt-ms"])
     assert ms.success and np.max(np.abs(ms.u)) <= bound
     assert ms.objective == pytest.approx(ss.objective, rel=1e-8)
+
+
+def test_multiple_shooting_with_the_cg_implicit_step():
+    problem = cloth_problem("implicit_euler", n=3, n_steps=8)                # CG: the step expands to SX
+    a = ocp.solve(problem, METHODS["lbfgs"])
+    b = ocp.solve(problem, METHODS["ipopt-ms"])
+    assert b.success and b.objective == pytest.approx(a.objective, rel=1e-7)
 
 
 def test_multiple_shooting_on_a_compiled_problem():
