@@ -204,12 +204,13 @@ class ClothBlocks:
 def iteration_count(kappa: float, rtol: float, dt: float) -> int:
     """CG iterations for relative residual ``rtol`` at condition estimate κ
     (:func:`models.linear_solve.cg_iterations`); a RuntimeWarning above
-    :data:`models.linear_solve.MAX_CG_ITERATIONS`, where a direct solve is cheaper."""
+    :data:`models.linear_solve.MAX_CG_ITERATIONS`, where a direct solve may be cheaper."""
     n = linear_solve.cg_iterations(kappa, rtol)
     if n > linear_solve.MAX_CG_ITERATIONS:
         warnings.warn(f"the implicit system is stiff (condition estimate {kappa:.3g} at dt={dt:g} s): CG needs "
-                      f"{n} iterations per solve for cg_tolerance={rtol:g}. Use linear_solver='ldl' (a direct "
-                      "solve), a smaller dt, or set cg_iterations", RuntimeWarning, stacklevel=4)
+                      f"{n} iterations per solve for cg_tolerance={rtol:g}, where a direct solve may be cheaper "
+                      "(for cloth up to about 30×30). Use linear_solver='ldl', a smaller dt, or set cg_iterations",
+                      RuntimeWarning, stacklevel=4)
     return n
 
 

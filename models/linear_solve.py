@@ -30,8 +30,11 @@ __all__ = ["PRECONDITIONERS", "MAX_CG_ITERATIONS", "Operator", "Pattern", "cg_fu
            "condition_estimate", "direct_solve", "gather_operator"]
 
 PRECONDITIONERS = ("jacobi", "block_jacobi")
-#: Above this many CG iterations a direct solver is usually cheaper (benchmarks/implicit.py).
-MAX_CG_ITERATIONS = 100
+#: Above this many CG iterations a direct solver may be cheaper: measured at 20×20 and
+#: dt = 1/30 s, CG costs 0.23 s against ldl's 0.36 s at 121 iterations and 0.81 s against 0.42 s
+#: at 392 (benchmarks/results.md). The crossover grows with the cloth, since a factorisation
+#: grows faster than n_springs.
+MAX_CG_ITERATIONS = 200
 
 
 class Pattern(NamedTuple):
