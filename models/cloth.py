@@ -161,7 +161,7 @@ class Cloth:
     obstacles: tuple = ()
     integrator: str = "symplectic_euler"
     linear_solver: str = "cg"
-    cg_tolerance: float = 1e-10
+    cg_tolerance: float = 1e-12
     cg_iterations: int | None = None
     preconditioner: str = "jacobi"
     implicit_families: tuple = SPRING_FAMILIES

@@ -28,10 +28,11 @@ A Δv = b (:mod:`models.integrators`, :mod:`models.linear_solve`):
 * "cg" (default): preconditioned conjugate gradients with a fixed iteration
   count, chosen from an estimate of the condition number (stiffness, damping,
   masses, obstacles, dt) for the relative residual ``cg_tolerance`` (default
-  1e-10), or given as ``cg_iterations``. Needs symmetric positive definite A,
-  so ∂F/∂x is replaced by its symmetric part ½(K + Kᵀ), as for "ldl". Cheapest
-  by far at dt ≈ 0.01 s, where A is close to the mass matrix; the residual of
-  every step of a rollout is checked by :meth:`models.Cloth.linear_residuals`.
+  1e-12: the gradient then matches the direct solve to ~1e-11), or given as
+  ``cg_iterations``. Needs symmetric positive definite A, so ∂F/∂x is
+  replaced by its symmetric part ½(K + Kᵀ), as for "ldl". Cheapest by far
+  at dt ≈ 0.01 s, where A is close to the mass matrix; the residual of every
+  step of a rollout is checked by :meth:`models.Cloth.linear_residuals`.
 * "ldl": sparse LDLᵀ, a direct solve of the same symmetrised system. Exact
   whatever the conditioning, but its factorisation grows fast with size.
 * "qr" (and "csparse", VM only): a direct solve with the exact, non-symmetric

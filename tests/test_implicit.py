@@ -83,8 +83,8 @@ def test_condition_estimate_bounds_the_scaled_system():
     ev = np.linalg.eigvalsh(d[:, None] * A * d[None, :])
     kappa = cloth.condition_estimate(0.01)
     assert ev.min() > 0 and ev.max() / ev.min() <= kappa
-    assert cloth.cg_iteration_count(0.01) == cg_iterations(kappa, 1e-10)
-    assert cg_iterations(kappa, 1e-12) > cg_iterations(kappa, 1e-10)
+    assert cloth.cg_iteration_count(0.01) == cg_iterations(kappa, 1e-12)
+    assert cg_iterations(kappa, 1e-14) > cg_iterations(kappa, 1e-12)
 
 
 @pytest.mark.parametrize("solver", ["cg", "ldl", "qr", "csparse"])
