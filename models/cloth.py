@@ -27,12 +27,11 @@ update (inside the linear system for the implicit integrator, see
 
 Implicit integration
 --------------------
-``linear_solver`` is the sparse solver of the implicit step: "ldl" (default,
-sparse LDLᵀ) or "qr" / "csparse" (LU). "ldl" needs a symmetric system, so
-with it ∂F/∂x is replaced by its symmetric part ½(K + Kᵀ); only the position
-derivative of the damping (and obstacle friction) forces is not symmetric, so
-without damping both are the same. "qr" and "csparse" use ∂F/∂x exactly (they
-factorize a few times slower).
+``linear_solver`` solves the step's system A Δv = b: "cg" (default;
+conjugate gradients, a fixed iteration count from a condition estimate),
+"ldl" (direct, the same symmetrised system) or "qr" (direct, the exact
+non-symmetric ∂F/∂x). When to use which, and what the symmetrisation means:
+:mod:`models.cloth_implicit`.
 
 ``implicit_families`` are the spring families whose Jacobians enter the
 implicit system (default all three). A family left out is integrated
@@ -55,9 +54,10 @@ import numpy as np
 import scipy.sparse as sps
 from numpy.typing import ArrayLike
 
-from . import _checks, mesh, springs
+from . import _checks, cloth_implicit, linear_solve, mesh, springs
 from .cloth_forces import ClothForces
-from .integrators import LINEAR_SOLVERS, linearized_implicit_euler, symplectic_euler
+from .cloth_implicit import ClothBlocks
+from .integrators import LINEAR_SOLVERS, SYMMETRIC_SOLVERS, implicit_system, linearized_implicit_euler, symplectic_euler
 from .obstacles import Obstacle
 
 __all__ = ["Cloth", "INTEGRATORS", "SPRING_FAMILIES"]
@@ -126,8 +126,11 @@ class Cloth:
     obstacles : sequence of :mod:`models.obstacles` obstacles.
     integrator : "symplectic_euler" (default) or "implicit_euler" (linearized
         backward Euler, Baraff & Witkin 1998; :mod:`models.integrators`).
-    linear_solver : "ldl" (default), "qr" or "csparse", the sparse solver of
+    linear_solver : "cg" (default), "ldl", "qr" or "csparse", the solver of
         the implicit step (module docstring).
+    cg_tolerance : relative residual ‖b − A Δv‖/‖b‖ the "cg" iteration count aims at.
+    cg_iterations : None (chosen from the condition estimate) or a fixed count >= 1.
+    preconditioner : "jacobi" (default) or "block_jacobi" (3 × 3 blocks), for "cg".
     implicit_families : the spring families integrated implicitly by
         "implicit_euler" (default all three; module docstring).
     grid_shape : (rows, cols) for a grid cloth (set by :meth:`grid`), else None.
@@ -157,7 +160,10 @@ class Cloth:
     drag: float = 0.0
     obstacles: tuple = ()
     integrator: str = "symplectic_euler"
-    linear_solver: str = "ldl"
+    linear_solver: str = "cg"
+    cg_tolerance: float = 1e-12
+    cg_iterations: int | None = None
+    preconditioner: str = "jacobi"
     implicit_families: tuple = SPRING_FAMILIES
     grid_shape: tuple | None = None
     masses: np.ndarray = field(init=False, repr=False)
@@ -213,6 +219,10 @@ class Cloth:
         _set(self, "obstacles", _obstacles(self.obstacles))
         _choice("integrator", self.integrator, INTEGRATORS)
         _choice("linear_solver", self.linear_solver, LINEAR_SOLVERS)
+        _choice("preconditioner", self.preconditioner, linear_solve.PRECONDITIONERS)
+        _set(self, "cg_tolerance", _checks.real("cg_tolerance", self.cg_tolerance, positive=True))
+        if self.cg_iterations is not None:
+            _set(self, "cg_iterations", _checks.integer("cg_iterations", self.cg_iterations, minimum=1))
         _set(self, "implicit_families", _families(self.implicit_families))
         if self.grid_shape is not None:
             rows, cols = (int(s) for s in self.grid_shape)
@@ -287,8 +297,34 @@ class Cloth:
         dt = _checks.real("dt", dt, positive=True)
         if self.integrator == "symplectic_euler":
             return symplectic_euler(self._forces.force, self.masses, self.dim, dt, self.pinned)
+        iterations = self.cg_iteration_count(dt) if self.linear_solver == "cg" else 1
+        blocks = ClothBlocks(self._forces, self.pinned, dt)
         return linearized_implicit_euler(self._forces.linearize, self.masses, self.dim, dt, self.pinned,
-                                         self.linear_solver)
+                                         self.linear_solver, iterations, self.preconditioner, blocks)
+
+    def condition_estimate(self, dt: float) -> float:
+        """Estimate of κ of the implicit system after Jacobi scaling, from the springs' rest directions
+        (:func:`models.linear_solve.condition_estimate`, :meth:`models.cloth_forces.ClothForces.load_bounds`)."""
+        k, c = self._forces.load_bounds(self.rest_positions, cloth_implicit.STRETCH_ALLOWANCE)
+        return linear_solve.condition_estimate(self.masses, k, c, _checks.real("dt", dt, positive=True))
+
+    def cg_iteration_count(self, dt: float) -> int:
+        """CG iterations per solve: ``cg_iterations``, or enough for ``cg_tolerance`` at
+        :meth:`condition_estimate` (:func:`models.cloth_implicit.iteration_count`)."""
+        if self.cg_iterations is not None:
+            return self.cg_iterations
+        return cloth_implicit.iteration_count(self.condition_estimate(dt), self.cg_tolerance, dt)
+
+    def linear_residuals(self, q, forces, dt: float, warn: bool = True) -> np.ndarray:
+        """(n_steps,) residuals ‖b − A Δv‖/‖b‖ of a rollout's implicit steps, q (n_steps+1, n_state)
+        the states (``Trajectory.q``), forces (n_steps, n_particles·3) the applied u_n [N]
+        (:func:`models.cloth_implicit.step_residuals`; warns with "cg" above ``cg_tolerance``)."""
+        if self.integrator != "implicit_euler":
+            raise ValueError("linear_residuals needs integrator='implicit_euler'")
+        dt = _checks.real("dt", dt, positive=True)
+        sys = implicit_system(self._forces.linearize, self.masses, self.dim, dt, self.pinned)
+        return cloth_implicit.step_residuals(sys, q, forces, self.cg_tolerance if warn and self.linear_solver == "cg"
+                                             else None)
 
     def max_stable_dt(self) -> float:
         """Estimate [s] of the largest dt the integrator keeps stable (inf if it needs none).
@@ -334,7 +370,7 @@ class Cloth:
         return ClothForces(springs=self.springs, stiffness=self.stiffness, damping=self.damping,
                            rest_lengths=self.rest_lengths, implicit=self._implicit_springs, masses=self.masses,
                            gravity=self._g, drag=self.drag, obstacles=self.obstacles,
-                           symmetric=self.linear_solver == "ldl", dim=self.dim)
+                           symmetric=self.linear_solver in SYMMETRIC_SOLVERS, dim=self.dim)
 
     def spring_kernel(self) -> ca.Function:
         """SX kernel ``(x_a, x_b, v_a, v_b, p) -> f_a`` of one spring, p = [k, c, L₀]; each (3,) [N]."""
@@ -363,7 +399,7 @@ class Cloth:
     def jacobians(self, x, v) -> tuple[sps.csc_matrix, sps.csc_matrix]:
         """Sparse K = ∂F/∂x [N/m] and D = ∂F/∂v [N s/m], (3n, 3n), at numeric x, v (n, 3).
 
-        These are the matrices the implicit step uses (with ``linear_solver="ldl"``,
+        These are the matrices the implicit step uses (with "cg" and "ldl",
         K is the symmetric part of ∂F/∂x).
         """
         return self._forces.numeric_jacobians(x, v)
