@@ -16,12 +16,10 @@
 # %%
 from __future__ import annotations
 
-import dataclasses
 import os
 from pathlib import Path
 
 import numpy as np
-from matplotlib.figure import Figure
 
 import ocp
 
@@ -29,7 +27,7 @@ SCENARIO = Path(__file__).parent / "scenarios" / "flock_shapes.toml"
 
 
 def main(smoke: bool = False, out: str | Path = "out/flock_shapes", solver=None) -> dict:
-    """Solve, print iterations / wall time / keyframe errors, write a PNG; return the figures."""
+    """Solve, print iterations / wall time / keyframe errors, write the storyboard PNG; return the figures."""
     out = Path(out)
     scenario = ocp.load_scenario(SCENARIO, smoke=smoke)
     problem = scenario.problem
@@ -39,18 +37,11 @@ def main(smoke: bool = False, out: str | Path = "out/flock_shapes", solver=None)
     print(sol.summary())
     print(f"keyframe errors [m]: before {np.round(before, 4)}, after {np.round(sol.keyframe_errors, 4)}; "
           f"{sol.iterations} iterations, {sol.wall_time:.2f} s")
-    # one panel per keyframe: the paths since the previous keyframe, the agents at it
-    fig = Figure(figsize=(11, 5.2))
-    start = 0
-    for k, kf in enumerate(problem.keyframes):
-        ax = fig.add_subplot(1, len(problem.keyframes), k + 1)
-        part = ocp.Trajectory(sol.x[start:kf.step + 1], sol.v[start:kf.step + 1], problem.dt)
-        ocp.plotting.plot_trajectories(part, [dataclasses.replace(kf, step=kf.step - start)], ax=ax)
-        ax.set_title(f"steps {start}–{kf.step}: keyframe {k + 1}, error {sol.keyframe_errors[k]:.2f} m")
-        start = kf.step
+    # the storyboard: the start and each keyframe, the paths since the previous panel,
+    # the target, the uncontrolled flock at the same step, and each keyframe's error
     out.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(out / "flock_shapes.png", dpi=110)
+    ocp.plotting.plot_storyboard(problem, sol, out / "flock_shapes.png",
+                                 title="100 agents form a square, then a cross" if not smoke else None)
     return {"solution": sol, "problem": problem, "before": before, "after": sol.keyframe_errors,
             "picture": out / "flock_shapes.png"}
 

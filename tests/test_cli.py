@@ -109,7 +109,8 @@ def test_run_writes_pictures(name, tmp_path):
     keyframe("run", _scenario(name), "--out", tmp_path, "--quiet", cwd=tmp_path)
     frames = assert_picture(tmp_path / "result.gif")
     assert frames > 5
-    for png in ("result_keyframe_errors.png", "result_convergence.png", "result_trajectories.png"):
+    for png in ("result_keyframe_errors.png", "result_convergence.png", "result_storyboard.png",
+                "result_effort.png"):
         assert_picture(tmp_path / png)
     if ocp.plotting.mp4_available():
         data = (tmp_path / "result.mp4").read_bytes()

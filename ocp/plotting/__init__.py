@@ -11,7 +11,10 @@ alone.
 animation writers, not pyplot): a known start-up cost, accepted so that the
 pictures are always at hand.
 
+* :mod:`.storyboard`: :func:`plot_storyboard`, a panel for the start and each keyframe.
+* :mod:`.effort`: :func:`plot_effort`, the control force per particle over time.
 * :mod:`.figures`: :func:`plot_trajectories`, :func:`plot_convergence`, :func:`plot_keyframe_errors`.
+* :mod:`.labels`: keyframe numbers (#1, #2, … in given order), error units, solver names.
 * :mod:`.animation`: :func:`animate`, :func:`ffmpeg_path`, :func:`mp4_available`.
 * :mod:`.draw`: keyframe targets and obstacle surfaces on an axis.
 * :func:`save_pictures` (here): every picture of a solve or a simulation.
@@ -25,10 +28,26 @@ import numpy as np
 
 from ._motion import motion
 from .animation import animate, ffmpeg_path, mp4_available
+from .effort import control_forces, plot_effort
 from .figures import plot_convergence, plot_keyframe_errors, plot_trajectories
+from .labels import keyframe_label, keyframe_number, keyframe_unit, solver_title
+from .storyboard import plot_storyboard
 
-__all__ = ["animate", "ffmpeg_path", "mp4_available", "plot_convergence", "plot_keyframe_errors",
-           "plot_trajectories", "save_pictures"]
+__all__ = ["PICTURE_NAMES", "animate", "control_forces", "ffmpeg_path", "keyframe_label", "keyframe_number",
+           "keyframe_unit", "mp4_available", "picture_paths", "plot_convergence", "plot_effort",
+           "plot_keyframe_errors", "plot_storyboard", "plot_trajectories", "remove_pictures", "save_pictures",
+           "solver_title"]
+
+#: {kind: file name with "{stem}"}: every picture :func:`save_pictures` may write.
+PICTURE_NAMES = {"gif": "{stem}.gif", "mp4": "{stem}.mp4", "storyboard": "{stem}_storyboard.png",
+                 "keyframe errors": "{stem}_keyframe_errors.png", "effort": "{stem}_effort.png",
+                 "convergence": "{stem}_convergence.png", "trajectories": "{stem}_trajectories.png"}
+
+
+def picture_paths(folder, stem: str = "result") -> dict:
+    """{kind: path} of every picture :func:`save_pictures` may write into ``folder`` for ``stem``
+    (``trajectories`` is the name earlier versions wrote)."""
+    return {kind: Path(folder) / name.format(stem=stem) for kind, name in PICTURE_NAMES.items()}
 
 
 def save_pictures(problem, result, folder, stem: str = "result", *, fps: float = 20,
@@ -40,10 +59,13 @@ def save_pictures(problem, result, folder, stem: str = "result", *, fps: float =
     result : Solution or :class:`ocp.Result` (x, v, u; history for the convergence plot),
         or a Trajectory (then taken as uncontrolled). Its dt, else ``problem.dt``.
     Writes ``STEM.gif`` (the motion with keyframe targets; uncontrolled motion grey in 2-D),
-    ``STEM.mp4`` (when ffmpeg exists, or ``mp4=True``), ``STEM_keyframe_errors.png``
-    (each keyframe's error over time, controlled and uncontrolled),
-    ``STEM_trajectories.png`` and, with ``convergence`` and a history,
-    ``STEM_convergence.png``. Returns {kind: path}.
+    ``STEM.mp4`` (when ffmpeg exists, or ``mp4=True``), ``STEM_storyboard.png`` (a panel
+    for the start and each keyframe), ``STEM_keyframe_errors.png`` (each keyframe's error
+    over time, controlled and uncontrolled), ``STEM_effort.png`` (control force over time,
+    when there are controls) and, with ``convergence`` and a history,
+    ``STEM_convergence.png``. A picture of an earlier run that this one does not write
+    (e.g. the convergence plot of a solve, now a simulation) is removed, so that the
+    folder holds only pictures of this result. Returns {kind: path}.
     """
     folder = Path(folder)
     run = motion(result, dt=problem.dt)
@@ -59,15 +81,30 @@ def save_pictures(problem, result, folder, stem: str = "result", *, fps: float =
     if mp4 if mp4 is not None else mp4_available():
         out["mp4"] = animate(traj, folder / f"{stem}.mp4", kfs, faces=faces, fps=fps, stride=stride,
                              reference=ref_2d, obstacles=obstacles)
+    names = picture_paths(folder, stem)
+    plot_storyboard(problem, run, names["storyboard"], reference=ref, faces=faces, obstacles=obstacles)
+    out["storyboard"] = names["storyboard"]
     curves = {"controlled": traj, "uncontrolled": ref} if controlled else {"uncontrolled": traj}
-    path = folder / f"{stem}_keyframe_errors.png"
-    plot_keyframe_errors(problem, curves, path)
-    out["keyframe errors"] = path
-    path = folder / f"{stem}_trajectories.png"
-    plot_trajectories(traj, kfs, path, reference=ref_2d, faces=faces, obstacles=obstacles)
-    out["trajectories"] = path
+    plot_keyframe_errors(problem, curves, names["keyframe errors"])
+    out["keyframe errors"] = names["keyframe errors"]
+    if controlled:
+        plot_effort(problem, run, names["effort"])
+        out["effort"] = names["effort"]
     if convergence and run.history.size > 1:
-        path = folder / f"{stem}_convergence.png"
-        plot_convergence({run.solver or "solve": run}, path)
-        out["convergence"] = path
+        plot_convergence({run.solver or "solve": run}, names["convergence"])
+        out["convergence"] = names["convergence"]
+    remove_pictures(folder, stem, keep=out)
     return out
+
+
+def remove_pictures(folder, stem: str = "result", keep=()) -> list[Path]:
+    """Delete the pictures of ``stem`` in ``folder`` (:func:`picture_paths`) except the kinds in ``keep``.
+
+    The result's own files (npz, JSON) are never touched. Returns the removed paths.
+    """
+    removed = []
+    for kind, path in picture_paths(folder, stem).items():
+        if kind not in keep and path.is_file():
+            path.unlink()
+            removed.append(path)
+    return removed

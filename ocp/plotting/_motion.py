@@ -27,6 +27,7 @@ class Motion:
     dt : step size [s], or None when unknown (a Solution or an array without ``dt``).
     history, history_time : (n_history,) objective φ per iteration and wall time [s]; empty if none.
     solver : the solver's name, "" when none.
+    stats : the solver's statistics (``stats["method"]`` names the L-BFGS method), {} when none.
     """
 
     x: np.ndarray
@@ -36,6 +37,7 @@ class Motion:
     history: np.ndarray = field(default_factory=lambda: np.zeros(0))
     history_time: np.ndarray = field(default_factory=lambda: np.zeros(0))
     solver: str = ""
+    stats: dict = field(default_factory=dict)
 
     def trajectory(self) -> Trajectory:
         """The motion as a :class:`ocp.Trajectory` (needs v and dt)."""
@@ -57,7 +59,7 @@ def motion(value, dt: float | None = None) -> Motion:
         own_dt = value.dt if isinstance(value, Result) else dt
         return Motion(np.asarray(value.x), np.asarray(value.v), np.asarray(value.u),
                       None if own_dt is None else float(own_dt), np.asarray(value.history),
-                      np.asarray(value.history_time), value.solver)
+                      np.asarray(value.history_time), value.solver, dict(value.stats or {}))
     x = np.asarray(value)
     if x.ndim != 3:
         raise ValueError("expected a Trajectory, Solution, Result or an (n_steps+1, n_particles, dim) "

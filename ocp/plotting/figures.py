@@ -15,8 +15,9 @@ from matplotlib.figure import Figure
 from .._files import atomic_path
 from ._motion import motion
 from .draw import draw_keyframe_states_2d, draw_obstacles, draw_targets_3d
+from .labels import keyframe_label, keyframe_unit, solver_title
 
-__all__ = ["plot_convergence", "plot_keyframe_errors", "plot_trajectories"]
+__all__ = ["plot_convergence", "plot_keyframe_errors", "plot_trajectories", "save_figure"]
 
 #: Resolution of the written pictures [dots per inch].
 DPI = 110
@@ -59,7 +60,7 @@ def plot_trajectories(trajectory, keyframes=(), path=None, *, title=None, refere
     if title:
         ax.set_title(title)
     if path is not None and own:
-        _save(fig, path)
+        save_figure(fig, path)
     return fig
 
 
@@ -88,35 +89,50 @@ def _paths_3d(ax, x, keyframes, faces, obstacles) -> None:
     ax.set_zlabel("z [m]")
 
 
-def plot_convergence(solutions: dict, path=None):
-    """Objective φ against iteration and against wall time [s], one line per solver.
+def plot_convergence(solutions: dict, path=None, *, log_time: bool = False):
+    """Objective φ against iteration and against wall time [s], one colour per solver.
 
-    solutions : {label: Solution or Result}, each with its history.
+    solutions : {label: Solution or Result}, each with its history. A label that is a
+        registry name ("lbfgs", "ipopt") is shown as the solver's real name
+        (:func:`.labels.solver_title`: "L-BFGS (two-loop, strong Wolfe)", "L-BFGS-B (scipy)", …).
+    The solid line is the best objective so far; every recorded value (trial points of a
+    line search that were rejected included) is drawn as light dots behind it.
+    log_time : wall time on a logarithmic axis.
     Returns the figure.
     """
     fig = Figure(figsize=(10, 4))
     a1, a2 = fig.subplots(1, 2)
-    for name, sol in solutions.items():
+    for j, (name, sol) in enumerate(solutions.items()):
         run = motion(sol)
-        h = np.asarray(run.history, float)
-        a1.semilogy(np.arange(h.size), np.maximum(h, 1e-300), label=name)
-        a2.semilogy(np.asarray(run.history_time), np.maximum(h, 1e-300), label=name)
+        color = f"C{j % 10}"
+        label = solver_title(name, run.stats) if name in ("lbfgs", "ipopt") else str(name)
+        h = np.maximum(np.asarray(run.history, float), 1e-300)
+        h = np.where(np.isfinite(h), h, np.nan)
+        best = np.fmin.accumulate(h) if h.size else h
+        n = np.arange(h.size)
+        tt = np.asarray(run.history_time, float)
+        for a, xs in ((a1, n), (a2, tt)):
+            a.semilogy(xs, h, ".", color=color, ms=3, alpha=0.3)
+            a.semilogy(xs, best, "-", color=color, lw=1.5, label=label)
     a1.set_xlabel("iteration")
-    a2.set_xlabel("wall time [s]")
+    a2.set_xlabel("wall time [s]" + (" (log)" if log_time else ""))
+    if log_time:
+        a2.set_xscale("log")
     for a in (a1, a2):
         a.set_ylabel("objective φ")
         a.grid(True, which="both", alpha=0.3)
-        a.legend()
+        a.legend(title="line: best so far; dots: every value", title_fontsize=8, fontsize=8)
     fig.tight_layout()
     if path is not None:
-        _save(fig, path)
+        save_figure(fig, path)
     return fig
 
 
 def plot_keyframe_errors(problem, trajectories: dict, path=None):
     """Each keyframe's error evaluated at every step, per trajectory (controlled vs not).
 
-    For keyframe k, the curve shows √(c_k(q_n)/m_k) for all n: how far the
+    Keyframes are numbered from 1 (:mod:`.labels`). For keyframe k, the curve shows
+    √(c_k(q_n)/m_k) for all n: how far the
     system is from that keyframe over time [m, or m/s for velocity targets].
     One colour per keyframe, one line style per trajectory (the first solid);
     a dotted line and a dot mark the keyframe's own step.
@@ -131,6 +147,7 @@ def plot_keyframe_errors(problem, trajectories: dict, path=None):
     lowest = np.inf
     for k, kf in enumerate(kfs):
         ax.axvline(kf.step * problem.dt, color=f"C{k % 10}", ls=":", lw=0.8)
+    units = sorted({keyframe_unit(kf) for kf in kfs})
     per_step = None
     for j, (label, value) in enumerate(trajectories.items()):
         traj = motion(value, dt=problem.dt).trajectory()
@@ -141,11 +158,12 @@ def plot_keyframe_errors(problem, trajectories: dict, path=None):
         for k, kf in enumerate(kfs):
             color = f"C{k % 10}"
             ax.plot(traj.times, curves[k], styles[j % len(styles)], color=color,
-                    label=f"{label}: keyframe {k} (step {kf.step})")
+                    label=f"{label}: {keyframe_label(k, kf, problem.dt)}"
+                    + ("" if len(units) == 1 else f" [{keyframe_unit(kf)}]"))
             ax.plot(traj.times[kf.step], curves[k, kf.step], "o", color=color, ms=4)
         lowest = min(lowest, float(np.min(curves)) if curves.size else np.inf)
     ax.set_xlabel("time [s]")
-    ax.set_ylabel("keyframe error [m]")
+    ax.set_ylabel(f"keyframe error [{units[0]}]" if len(units) == 1 else "keyframe error [unit in legend]")
     if lowest > 0:
         ax.set_yscale("log")
     else:  # an error of exactly zero (inside a shape) needs a linear part near 0
@@ -154,7 +172,7 @@ def plot_keyframe_errors(problem, trajectories: dict, path=None):
     ax.legend(fontsize=7)
     fig.tight_layout()
     if path is not None:
-        _save(fig, path)
+        save_figure(fig, path)
     return fig
 
 
@@ -174,6 +192,6 @@ def errors_per_step(keyframe_errors: ca.Function, n_columns: int) -> ca.Function
     return ca.Function("keyframe_errors_per_step", [q, p], [errors]).map(n_columns)
 
 
-def _save(fig, path) -> None:
+def save_figure(fig, path) -> None:
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=DPI)

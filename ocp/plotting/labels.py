@@ -1,0 +1,55 @@
+"""How pictures and the command line name keyframes, their units and solvers.
+
+Keyframes are numbered from 1 in the order they were given, as the scenario
+files' errors do ("[[keyframes]] #2"): keyframe #k is ``problem.keyframes[k-1]``
+and ``sol.keyframe_errors[k-1]``. Every picture and table uses :func:`keyframe_label`.
+"""
+
+from __future__ import annotations
+
+from ..keyframes import CenterOfMassKeyframe, StateKeyframe
+
+__all__ = ["keyframe_label", "keyframe_number", "keyframe_unit", "solver_title"]
+
+
+def keyframe_number(k: int) -> str:
+    """"#k+1": the name of ``problem.keyframes[k]`` (0-based k) everywhere."""
+    return f"#{k + 1}"
+
+
+def keyframe_unit(kf) -> str:
+    """The unit of a keyframe's RMS error: "m" (positions), "m/s" (velocities) or "m, m/s" (both summed)."""
+    if isinstance(kf, StateKeyframe):
+        has_x, has_v = kf.x is not None, kf.v is not None
+    elif isinstance(kf, CenterOfMassKeyframe):
+        has_x, has_v = True, kf.velocity is not None
+    else:  # shapes and other position keyframes
+        has_x, has_v = True, False
+    if has_x and has_v:
+        return "m, m/s"
+    return "m/s" if has_v else "m"
+
+
+def keyframe_label(k: int, kf, dt: float | None = None) -> str:
+    """"#k+1 (step n, t s)" for ``problem.keyframes[k]``; without dt "#k+1 (step n)"."""
+    when = f"step {kf.step}" + (f", {kf.step * dt:.3g} s" if dt is not None else "")
+    return f"{keyframe_number(k)} ({when})"
+
+
+#: What each solver and L-BFGS method is called in pictures.
+_SOLVERS = {"lbfgs": "L-BFGS", "ipopt": "IPOPT"}
+_METHODS = {"two-loop": "L-BFGS (two-loop, strong Wolfe)", "lean": "L-BFGS (two-loop, strong Wolfe)",
+            "scipy": "L-BFGS-B (scipy)"}
+
+
+def solver_title(solver: str, stats: dict | None = None) -> str:
+    """The solver's real name: "L-BFGS (two-loop, strong Wolfe)", "L-BFGS-B (scipy)", "IPOPT (multiple shooting)" …
+
+    solver : the registry name ("lbfgs", "ipopt", …); stats : its ``Solution.stats``.
+    """
+    stats = stats or {}
+    if solver == "lbfgs" and stats.get("method") in _METHODS:
+        return _METHODS[stats["method"]]
+    name = _SOLVERS.get(solver, solver or "simulation")
+    transcription = stats.get("transcription")
+    return f"{name} ({str(transcription).replace('_', ' ')})" if transcription else name
