@@ -13,21 +13,43 @@ everything else is internal even where its name has no underscore. The map of
 the package is docs/architecture.md.
 """
 
-from . import codegen, export, plotting, scenario
-from .adjoint import adjoint_gradient
-from .coarse_to_fine import CoarseToFine, solve_coarse_to_fine, transfer_controls
-from .controls import ControlMap, PerParticleForces, SharedForce, SplineForces, SubsetForces
-from .errors import CodegenWarning, CompileError, DivergenceError, StabilityWarning
-from .export import export_result
-from .keyframes import CenterOfMassKeyframe, Keyframe, StateKeyframe
-from .problem import KeyframeProblem, ProblemFunctions
-from .results import Result, load_result, save_result
-from .scenario import Scenario, load_scenario
-from .shapes import ShapeKeyframe
-from .solution import Iterate, Solution, Status
-from .solve import solve
-from .solvers import LBFGS, AbstractSolver, Ipopt
-from .trajectory import Trajectory
+
+def _check_models_package() -> None:
+    """Refuse, in one line, a ``models`` module that is not this project's (a local models.py shadowing it)."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    spec = importlib.util.find_spec("models")
+    expected = Path(__file__).resolve().parents[1] / "models"
+    found = None if spec is None or spec.origin is None else Path(spec.origin).resolve()
+    if found is not None and found.parent == expected:
+        return
+    message = (f"'import models' finds {found or 'nothing'}, not keyframe-ocp's models package ({expected}): "
+               "a local models.py or models/ folder shadows it; rename it or run from another folder")
+    if sys.argv and (sys.argv[0] == "-m" or Path(sys.argv[0]).name in ("keyframe", "__main__.py")):
+        print(f"keyframe: error: {message}", file=sys.stderr)  # the command line: one line, no traceback
+        raise SystemExit(1)
+    raise ImportError(message)
+
+
+_check_models_package()
+
+from . import codegen, export, plotting, scenario  # noqa: E402
+from .adjoint import adjoint_gradient  # noqa: E402
+from .coarse_to_fine import CoarseToFine, solve_coarse_to_fine, transfer_controls  # noqa: E402
+from .controls import ControlMap, PerParticleForces, SharedForce, SplineForces, SubsetForces  # noqa: E402
+from .errors import CodegenWarning, CompileError, DivergenceError, StabilityWarning  # noqa: E402
+from .export import export_result  # noqa: E402
+from .keyframes import CenterOfMassKeyframe, Keyframe, StateKeyframe  # noqa: E402
+from .problem import KeyframeProblem, ProblemFunctions  # noqa: E402
+from .results import Result, load_result, save_result  # noqa: E402
+from .scenario import Scenario, load_scenario  # noqa: E402
+from .shapes import ShapeKeyframe  # noqa: E402
+from .solution import Iterate, Solution, Status  # noqa: E402
+from .solve import solve  # noqa: E402
+from .solvers import LBFGS, AbstractSolver, Ipopt  # noqa: E402
+from .trajectory import Trajectory  # noqa: E402
 
 __all__ = [
     "LBFGS",

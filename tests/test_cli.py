@@ -295,3 +295,99 @@ def test_ctrl_c_saves_the_best_iterate(tmp_path, solver):
     assert final.objective < final.history[0]
     assert final.objective <= periodic.objective + 1e-12
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary files left
+
+
+# ---------------------------------------------------------------------------- never silent
+def test_run_announces_set_up_explains_columns_and_numbers_keyframes(tmp_path):
+    """Default output folder of a smoke run is out/<name>-smoke; every phase says what it did and how long."""
+    proc = keyframe("run", SCENARIOS / "flock_shapes.toml", "--max-iter", "3", cwd=tmp_path)
+    err = proc.stderr
+    assert "loaded" in err and "built the problem in" in err
+    assert "C ready in" in err
+    assert "first iterate after" in err
+    assert "columns: iter = iteration/limit" in err and "'~': not recomputed" in err
+    assert "writing pictures" in err and "pictures written in" in err
+    assert "keyframe errors: #1 (step 20, 2 s)" in proc.stdout and "#2 (step 40, 4 s)" in proc.stdout
+    assert (tmp_path / "out" / "flock_shapes-smoke" / "result.npz").exists()
+    assert not (tmp_path / "out" / "flock_shapes").exists()  # never over a full result
+    assert (tmp_path / "out" / "flock_shapes-smoke" / "result_storyboard.png").exists()
+
+
+def test_ipopt_progress_columns_are_all_filled(tmp_path):
+    proc = keyframe("run", SCENARIOS / "flock_path.toml", "--solver", "ipopt", "--max-iter", "4", "--no-pictures",
+                    "--out", tmp_path, cwd=tmp_path)
+    lines = [ln.split() for ln in proc.stderr.splitlines() if ln.startswith("[ipopt]") and ln.split()[1][0].isdigit()]
+    assert len(lines) >= 3
+    header = next(ln for ln in proc.stderr.splitlines() if ln.startswith("[ipopt]") and "s/iter" in ln
+                  and "columns:" not in ln).split()
+    assert header[-2:] == ["s/iter", "elapsed"]
+    times = [float(ln[-2]) for ln in lines[1:]]
+    assert all(t > 0 for t in times)  # the time of each iteration, not IPOPT's missing evaluation split
+
+
+def test_no_pictures_removes_the_pictures_of_an_earlier_run(tmp_path):
+    keyframe("run", SCENARIOS / "flock_path.toml", "--max-iter", "3", "--out", tmp_path, "--quiet", cwd=tmp_path)
+    assert (tmp_path / "result.gif").exists() and (tmp_path / "result_storyboard.png").exists()
+    proc = keyframe("run", SCENARIOS / "flock_path.toml", "--max-iter", "2", "--out", tmp_path, "--no-pictures",
+                    cwd=tmp_path)
+    assert "removed" in proc.stderr and "earlier run" in proc.stderr
+    assert not list(tmp_path.glob("result*.png")) and not (tmp_path / "result.gif").exists()
+    assert (tmp_path / "result.npz").exists()
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["run", "{folder}"], "run needs a scenario .toml file"),
+    (["resume", str(SCENARIOS / "flock_path.toml")], "resume continues a saved result"),
+])
+def test_wrong_kind_of_file_is_one_line_with_the_fix(tmp_path, args, needle):
+    args = [a.format(folder=tmp_path) for a in args]
+    proc = keyframe(*args, cwd=tmp_path, check=False)
+    assert proc.returncode == 1
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0] and "keyframe " in lines[0], proc.stderr
+    assert "pickle" not in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_a_local_models_py_is_one_line_with_the_fix(tmp_path):
+    (tmp_path / "models.py").write_text("x = 1\n")
+    proc = subprocess.run([sys.executable, "-m", "ocp", "run", str(SCENARIOS / "flock_path.toml")], cwd=tmp_path,
+                          env=_env(PYTHONPATH=str(ROOT)), capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "shadows it" in lines[0] and str(tmp_path / "models.py") in lines[0], proc.stderr
+
+
+def test_ctrl_c_twice_says_so_saves_and_skips_the_pictures(tmp_path):
+    scenario = tmp_path / "long.toml"
+    scenario.write_text(LONG)
+    proc = subprocess.Popen([sys.executable, "-m", "ocp", "run", str(scenario), "--out", str(tmp_path)],
+                            cwd=tmp_path, env=_env(OCP_SMOKE="0"), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
+    reader.start()
+
+    def wait_for(text, seconds=90):
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline and proc.poll() is None:
+            if any(text in line for line in lines):
+                return True
+            time.sleep(0.02)
+        return False
+
+    try:
+        assert wait_for(" 5/1000000 "), "".join(lines)
+        proc.send_signal(signal.SIGINT)
+        assert wait_for("stopping after this iteration and saving"), "".join(lines)
+        assert wait_for("writing pictures"), "".join(lines)
+        proc.send_signal(signal.SIGINT)
+        out, rest = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    reader.join(timeout=5)
+    err = "".join(lines) + (rest or "")
+    assert proc.returncode == 130, err
+    assert "pictures skipped" in err and "Traceback" not in err
+    assert "INTERRUPTED" in out
+    assert ocp.load_result(tmp_path / "result.npz").status == "INTERRUPTED"

@@ -34,15 +34,19 @@ def cmd_run(args) -> int:
     scenario = _load(args)
     out = _out_dir(args, scenario)
     result_path = out / "result.npz"
-    result, interrupted = _session(args, scenario, args.solver or scenario.solver_name, result_path).run()
-    pictures = {} if args.no_pictures else _pictures(scenario, result, out, "result", convergence=True)
-    _report(result, result_path, pictures)
+    session = _session(args, scenario, args.solver or scenario.solver_name, result_path)
+    result, interrupted = session.run()
+    pictures = _pictures_or_not(args, session, scenario, result, out, "result")
+    _report(result, result_path, pictures, scenario.problem)
     return EXIT_INTERRUPTED if interrupted else EXIT_OK
 
 
 def cmd_resume(args) -> int:
     """``resume RESULT``: warm-start from a saved result's controls and update that result."""
     source = Path(args.result)
+    if source.suffix == ".toml":
+        raise ValueError(f"resume continues a saved result (result.npz or its folder), and {source} is a "
+                         f"scenario: solve it with `keyframe run {source}`")
     previous = load_result(source)
     if source.is_dir():
         source = source / "result.npz"
@@ -54,9 +58,10 @@ def cmd_resume(args) -> int:
     if not args.quiet:
         say(f"resuming {source} ({previous.status}, objective {previous.objective:.6g}, "
             f"{previous.iterations} iterations so far)", file=sys.stderr)
-    result, interrupted = _session(args, scenario, solver_name, result_path, previous=previous).run(u0)
-    pictures = {} if args.no_pictures else _pictures(scenario, result, out, result_path.stem, convergence=True)
-    _report(result, result_path, pictures)
+    session = _session(args, scenario, solver_name, result_path, previous=previous)
+    result, interrupted = session.run(u0)
+    pictures = _pictures_or_not(args, session, scenario, result, out, result_path.stem)
+    _report(result, result_path, pictures, scenario.problem)
     return EXIT_INTERRUPTED if interrupted else EXIT_OK
 
 
@@ -107,9 +112,15 @@ def cmd_simulate(args) -> int:
     result = Result.from_controls(scenario.problem, u, status="SIMULATED", **provenance(scenario))
     wall = time.perf_counter() - t
     path = save_result(result, out / "simulation.npz")
-    pictures = {} if args.no_pictures else _pictures(scenario, result, out, "simulation", convergence=False)
+    if args.no_pictures:
+        pictures = {}
+        if plotting.remove_pictures(out, "simulation"):
+            warn(f"removed the pictures of an earlier simulation in {out}")
+    else:
+        pictures = _pictures(scenario, result, out, "simulation", convergence=False)
     say(f"simulated {scenario.name} ({scenario.problem.n_steps} steps, {origin}) in {wall:.2f} s; "
         f"{_outcome(result)}")
+    say(_keyframe_line(scenario.problem, result.keyframe_errors))
     _paths(path, pictures)
     return EXIT_OK
 
@@ -141,11 +152,26 @@ def cmd_codegen(args) -> int:
 
 # ---------------------------------------------------------------------------- helpers
 def _load(args):
-    return load_scenario(args.scenario, smoke=True if args.smoke else None)
+    """The scenario of ``args.scenario``, announced with its loading time; a folder or a result is refused."""
+    path = Path(args.scenario)
+    command = getattr(args, "command", None) or "run"
+    if path.is_dir() or path.suffix in (".npz", ".json"):
+        what = "a folder" if path.is_dir() else "a result file"
+        raise ValueError(f"{command} needs a scenario .toml file, and {path} is {what}: to continue a saved "
+                         f"result use `keyframe resume {path}`, to replay it `keyframe simulate {path}`")
+    t = time.perf_counter()
+    scenario = load_scenario(path, smoke=True if args.smoke else None)
+    if not getattr(args, "quiet", False):
+        say(f"{scenario.name}: loaded {path}{' (smoke sizes)' if scenario.smoke else ''} and built the problem "
+            f"in {time.perf_counter() - t:.1f} s", file=sys.stderr)
+    return scenario
 
 
 def _out_dir(args, scenario) -> Path:
-    return Path(args.out) if args.out else Path("out") / scenario.name
+    """``--out``, else ``out/<name>``, or ``out/<name>-smoke`` for smoke sizes (never over a full result)."""
+    if args.out:
+        return Path(args.out)
+    return Path("out") / (f"{scenario.name}-smoke" if scenario.smoke else scenario.name)
 
 
 def _session(args, scenario, solver_name: str, result_path: Path, **options) -> SolveSession:
@@ -171,12 +197,30 @@ def _check_controls(scenario, u, source: str) -> np.ndarray:
     return u
 
 
-def _pictures(scenario, result: Result, out: Path, stem: str, *, convergence: bool) -> dict:
+def _pictures_or_not(args, session, scenario, result: Result, out: Path, stem: str) -> dict:
+    """The pictures of a solve; with --no-pictures (or after a second Ctrl-C) none, and stale ones removed."""
+    if not (args.no_pictures or session.skip_pictures):
+        return _pictures(scenario, result, out, stem, convergence=True, quiet=args.quiet)
+    if session.skip_pictures and not args.no_pictures:
+        warn("pictures skipped (Ctrl-C twice)")
+    removed = plotting.remove_pictures(out, stem)
+    if removed:
+        warn(f"removed {len(removed)} picture(s) of an earlier run of {out / stem} (they showed another result)")
+    return {}
+
+
+def _pictures(scenario, result: Result, out: Path, stem: str, *, convergence: bool, quiet: bool = False) -> dict:
+    t = time.perf_counter()
+    if not quiet:
+        say("writing pictures (animation, storyboard, plots; Ctrl-C skips them) ...", file=sys.stderr)
     with contextlib.suppress(KeyboardInterrupt):
-        return plotting.save_pictures(scenario.problem, result, out, stem, fps=scenario.output.fps,
+        pictures = plotting.save_pictures(scenario.problem, result, out, stem, fps=scenario.output.fps,
                                       steps_per_frame=scenario.output.steps_per_frame,
                                       faces=scenario.faces, convergence=convergence,
                                       obstacles=getattr(scenario.model, "obstacles", ()))
+        if not quiet:
+            say(f"pictures written in {time.perf_counter() - t:.1f} s", file=sys.stderr)
+        return pictures
     warn("pictures skipped (interrupted)")
     return {}
 
@@ -192,9 +236,18 @@ def _status_line(result: Result) -> str:
                         result.wall_time, result.objective, result.keyframe_errors)
 
 
-def _report(result: Result, path: Path, pictures: dict) -> None:
+def _report(result: Result, path: Path, pictures: dict, problem=None) -> None:
     say(_status_line(result))
+    if problem is not None and len(result.keyframe_errors):
+        say(_keyframe_line(problem, result.keyframe_errors))
     _paths(path, pictures)
+
+
+def _keyframe_line(problem, errors) -> str:
+    """"keyframe errors: #1 (step 20, 2 s) 0.094 m, …": numbered as in every picture."""
+    parts = [f"{plotting.keyframe_label(k, kf, problem.dt)} {e:.3g} {plotting.keyframe_unit(kf)}"
+             for k, (kf, e) in enumerate(zip(problem.keyframes, errors, strict=True))]
+    return "keyframe errors: " + ", ".join(parts)
 
 
 def _paths(path: Path, pictures: dict) -> None:
@@ -204,7 +257,9 @@ def _paths(path: Path, pictures: dict) -> None:
 
 
 def _table(results: dict) -> str:
-    rows = [("solver", "status", "iterations", "evaluations", "wall [s]", "objective", "keyframe errors [m]")]
+    n_kf = max((len(r.keyframe_errors) for r in results.values()), default=0)
+    numbers = " ".join(plotting.keyframe_number(k) for k in range(n_kf))
+    rows = [("solver", "status", "iterations", "evaluations", "wall [s]", "objective", f"keyframe errors {numbers}")]
     for name, r in results.items():
         rows.append((name, r.status, str(r.iterations), str(r.n_evaluations), f"{r.wall_time:.2f}",
                      f"{r.objective:.6g}", " ".join(f"{e:.3g}" for e in r.keyframe_errors)))

@@ -2,11 +2,15 @@
 
 :class:`Progress` is a solver ``callback`` (it receives an :class:`ocp.Iterate`
 per iteration), built on :class:`ocp.solvers.progress.ProgressPrinter` with
-its own columns. Each line shows the iteration, the objective φ, the gradient's
-largest entry ‖dφ/du‖∞ (IPOPT does not report it: "-"), the largest keyframe
-error [m], the mean time per evaluation of φ (and dφ/du) and the elapsed time::
+its own columns. Before the first line it prints what the columns mean
+(:data:`LEGEND`) and how long the set-up took (building, compiling, IPOPT's
+problem set-up: everything before the first iterate). Each line shows the
+iteration, the objective φ, the gradient's largest entry ‖dφ/du‖∞ (IPOPT does
+not report it: "-"), the largest keyframe error (in m, or m/s for velocity
+keyframes), the wall time of the last iteration and the elapsed time::
 
-    [lbfgs]  iter     objective  |grad|inf    kf error    s/eval   elapsed
+    [lbfgs] columns: iter = iteration/limit; objective = φ; |grad|inf = largest |dφ/du| ...
+    [lbfgs]  iter     objective  |grad|inf    kf error    s/iter   elapsed
     [lbfgs]  0/40  6.996953e+02   2.00e+00   7.996e+00  2.49e-04      0.0s
 
 The keyframe error needs one extra forward simulation. It is computed only
@@ -30,7 +34,13 @@ import numpy as np
 
 from ..solvers.progress import Column, ProgressPrinter
 
-__all__ = ["Progress"]
+__all__ = ["LEGEND", "Progress"]
+
+#: The header line that explains the columns.
+LEGEND = ("columns: iter = iteration/limit; objective = φ; |grad|inf = largest |dφ/du| ('-': the solver does "
+          "not report it); kf error = largest keyframe error [m, or m/s for velocity keyframes] ('~': not "
+          "recomputed, the last value, to keep the extra simulation under 10 % of the time); s/iter = wall "
+          "time of the last iteration [s]; elapsed since the solve started")
 
 
 class Progress(ProgressPrinter):
@@ -75,6 +85,7 @@ class Progress(ProgressPrinter):
         self._t0 = time.perf_counter()
         self._last_save = self._t0
         self._header = False
+        self._last_time = None
         super().__init__(label, sys.stderr if stream is None else stream, columns=self._columns(),
                          separator="  ")
 
@@ -87,8 +98,12 @@ class Progress(ProgressPrinter):
         if not self.quiet:
             if not self._header:
                 self._header = True
+                prefix = self.prefix(False)
+                self.write(f"{prefix}first iterate after {it.time:.1f} s (solver set-up and first evaluation)")
+                self.write(prefix + LEGEND)
                 self.write(self.header())
             self.write(self.line(it))
+        self._last_time = float(it.time)
         now = time.perf_counter()
         if self.save_every is not None and self.on_save is not None and self.best_u is not None \
                 and now - self._last_save >= self.save_every:
@@ -127,8 +142,14 @@ class Progress(ProgressPrinter):
                 Column("|grad|inf", 9, lambda it: f"{it.grad_norm:9.2e}" if np.isfinite(it.grad_norm)
                        else f"{'-':>9}"),
                 Column("kf error", 10, self._error_cell),
-                Column("s/eval", 8, lambda it: f"{it.time_per_evaluation:8.2e}"),
+                Column("s/iter", 8, self._iteration_time),
                 Column("elapsed", 8, lambda it: f"{it.time:7.1f}s"))
+
+    def _iteration_time(self, it) -> str:
+        """Wall time since the previous iterate [s] ("-" for the first one, which is the start)."""
+        if self._last_time is None:
+            return f"{'-':>8}"
+        return f"{max(float(it.time) - self._last_time, 0.0):8.2e}"
 
     def _count(self, it) -> str:
         return f"{it.iteration}/{self.max_iter}" if self.max_iter else f"{it.iteration}"

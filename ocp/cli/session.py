@@ -1,11 +1,17 @@
 """One solve run from the command line: live progress, periodic saves, Ctrl-C and the saved result.
 
-Ctrl-C during a solve only sets a flag (:func:`interrupts`): a KeyboardInterrupt
-raised wherever the signal lands can fall inside a CasADi call, which swallows it
-and goes on. The per-iteration callback, plain Python, raises it instead; every
-solver turns that into status INTERRUPTED with the best iterate, which is then
-saved. A second Ctrl-C raises at once. While a result is being written, Ctrl-C
-waits until the file is complete.
+Ctrl-C during a solve only sets a flag (:func:`interrupts`) and says at once that
+the solve stops and saves: a KeyboardInterrupt raised wherever the signal lands
+can fall inside a CasADi call, which swallows it and goes on. The per-iteration
+callback, plain Python, raises it instead; every solver turns that into status
+INTERRUPTED with the best iterate, which is then saved. A second Ctrl-C raises at
+once; the best iterate is still saved, and the pictures are skipped
+(:attr:`SolveSession.skip_pictures`). While a result is being written, Ctrl-C
+waits until the file is complete. (IPOPT installs its own Ctrl-C handler while it
+runs: it stops at the end of the iteration and the message comes then.)
+
+Set-up phases that take time (compiling the problem) are announced with their
+duration on stderr, unless ``quiet``.
 """
 
 from __future__ import annotations
@@ -14,6 +20,7 @@ import contextlib
 import dataclasses
 import signal
 import sys
+import time
 from pathlib import Path
 
 from ..results import Result, save_result
@@ -62,7 +69,11 @@ def interrupts(*, hold: bool = False):
         seen.append(signum)
         if hold:
             warn("saving the result; please wait")
-        elif len(seen) > 1:
+        elif len(seen) == 1:
+            warn("Ctrl-C: stopping after this iteration and saving the best iterate "
+                 "(Ctrl-C again: save and exit without pictures)")
+        else:
+            warn("Ctrl-C again: saving the best iterate, then exiting without pictures")
             raise KeyboardInterrupt
 
     try:
@@ -95,6 +106,8 @@ class SolveSession:
     previous : the result this solve continues (``keyframe resume``); its history,
         counts and sessions are prepended.
     label : prefix of the progress lines (default the solver name).
+
+    After :meth:`run`, ``skip_pictures`` is True when Ctrl-C was pressed twice.
     """
 
     def __init__(self, scenario, solver_name: str, result_path, *, max_iter: int | None = None,
@@ -108,7 +121,15 @@ class SolveSession:
                                       callback=self._on_iterate)
         # A registered solver need not declare these (see ocp.solvers.AbstractSolver).
         if self.solver.codegen:
+            t = time.perf_counter()
+            if not quiet:
+                say(f"{scenario.name}: generating and compiling C for φ and dφ/du ...", file=sys.stderr)
             scenario = scenario.with_problem(scenario.problem.compile())
+            if not quiet:
+                info = scenario.problem.compile_info
+                how = "cache hit" if getattr(info, "cache_hit", False) else "compiled"
+                say(f"{scenario.name}: C ready in {time.perf_counter() - t:.1f} s ({how})", file=sys.stderr)
+        self.skip_pictures = False
         self.scenario = scenario
         self.progress = Progress(scenario.problem, label=solver_name if label is None else label, quiet=quiet,
                                  max_iter=getattr(self.solver, "max_iter", None),
@@ -126,7 +147,8 @@ class SolveSession:
             with interrupts() as self._stop:
                 solution = solve(problem, self.solver, u0=u0)
         except KeyboardInterrupt:
-            # Interrupted outside the solver's own handling (e.g. while it finished up).
+            # A second Ctrl-C, or one outside the solver's own handling (e.g. while it finished up).
+            self.skip_pictures = True
             if self.progress.best_u is None:
                 raise
             with interrupts(hold=True):
@@ -139,6 +161,7 @@ class SolveSession:
             if self._stop and result.status != "INTERRUPTED":
                 result = _interrupted(result)
             save_result(result, self.result_path)
+        self.skip_pictures = len(self._stop) > 1
         return result, bool(self._stop) or result.status == "INTERRUPTED"
 
     def _on_iterate(self, iterate) -> None:
