@@ -1,9 +1,26 @@
-"""Export a trajectory to animation packages: PC2, MDD, an OBJ sequence, or npz.
+"""Export a trajectory to animation packages: PC2, MDD, an OBJ sequence, npz, or USD.
 
-Frames: frame k shows simulation step n = k · steps_per_frame (k = 0, 1, … while
-n <= n_steps) and plays at ``fps`` frames per second. Positions are written as
-float32 xyz; 2-D models get z = 0. Coordinates are written as simulated (no
-axis swap): Blender is z-up, so a cloth simulated with z up appears upright.
+Frames (:func:`plan_frames`). By default the motion plays in real time: frame k
+shows the simulation at time t_k = k / fps [s] (k = 0, 1, … while t_k <= n_steps·dt),
+the positions interpolated linearly between steps, whatever fps is. With
+``steps_per_frame`` K frame k shows step k·K exactly and plays K·dt·fps times
+faster than real time. Every export reports its duration and playback speed
+(:meth:`FramePlan.describe`). Positions are written as float32 xyz; 2-D models
+get z = 0.
+
+Blender conventions (checked with Blender 3.4; the README names the settings):
+
+* PC2 and MDD: Blender's Mesh Cache modifier reads sample F at scene frame F with
+  its defaults (Frame Start 0, Frame Scale 1, Time Mode Frame, Play Mode Scene)
+  and ignores the header's start frame. So the first ``start_frame`` samples
+  (default 1) repeat the first frame: scene frame ``start_frame`` shows step 0 and
+  the last frame is ``start_frame + n_frames - 1``. The PC2 header's start frame
+  is 0, which is where its first sample is. Coordinates are as simulated (z up,
+  as in Blender; the modifier's default axes Forward +Y, Up +Z keep them).
+* OBJ: ``up="y"`` (the default) writes (x, z, −y), which Blender's OBJ importer
+  with its defaults (Forward −Z, Up Y) turns back into the simulation's z-up axes;
+  ``up="z"`` writes the coordinates as simulated (import with Forward Y, Up Z).
+  Vertex order is the particle order.
 
 PC2 (Blender's Mesh Cache modifier, little-endian)::
 
@@ -26,15 +43,19 @@ OBJ sequence: one ``NAME_####.obj`` per frame (numbered from the start frame)
 with ``v x y z`` lines; a cloth adds its triangles as ``f`` lines (1-based), a
 flock lists its vertices as points (``p`` line).
 
-npz: ``x``, ``v`` (S, P, dim) [m], [m/s]; ``steps`` (S,); ``times`` (S,) frame
-times k / fps [s]; ``sim_times`` (S,) n · dt [s]; ``fps``; ``dt``; and
-``faces`` (F, 3) for a cloth. Loads with ``allow_pickle=False``.
+npz: ``x``, ``v`` (S, P, dim) [m], [m/s]; ``steps`` (S,) the step at or before each
+frame; ``times`` (S,) frame times k / fps [s]; ``sim_times`` (S,) the simulation
+time shown [s]; ``fps``; ``dt``; ``speed``; and ``faces`` (F, 3) for a cloth. Loads
+with ``allow_pickle=False``.
+
+USD (:mod:`ocp.usd`, needs the ``usd`` extra): see there.
 
 Every file is written atomically (:func:`ocp._files.atomic_write`: temporary file, then rename).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -43,11 +64,76 @@ from . import _checks
 from ._files import atomic_write
 from .results import Result
 
-__all__ = ["FORMATS", "frame_steps", "frame_positions", "write_pc2", "write_mdd",
-           "write_obj_sequence", "write_npz", "export_result"]
+__all__ = ["FORMATS", "FramePlan", "frame_steps", "frame_positions", "plan_frames", "sample_motion", "write_pc2",
+           "write_mdd", "write_obj_sequence", "write_npz", "export_plan", "export_result"]
 
 #: The formats :func:`export_result` writes (the CLI's ``export --format`` choices).
-FORMATS = ("pc2", "mdd", "obj", "npz")
+FORMATS = ("pc2", "mdd", "obj", "npz", "usd")
+#: Axes an OBJ file may have up.
+UP_AXES = ("y", "z")
+
+
+@dataclass(frozen=True)
+class FramePlan:
+    """Which simulation time each exported frame shows, and how fast it plays.
+
+    times : (S,) simulation time t_k shown by frame k [s].
+    fps : playback frames per second.
+    start_frame : scene frame number of frame 0.
+    speed : playback speed against real time (1.0: real time).
+    sim_duration : n_steps · dt [s], the simulated time.
+    """
+
+    times: np.ndarray
+    fps: float
+    start_frame: int
+    speed: float
+    sim_duration: float
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.times.size)
+
+    @property
+    def duration(self) -> float:
+        """Playback time from the first to the last frame [s]."""
+        return (self.n_frames - 1) / self.fps
+
+    @property
+    def last_frame(self) -> int:
+        return self.start_frame + self.n_frames - 1
+
+    def describe(self) -> str:
+        """"frames 1–81 at 20 fps: 4 s of playback for 4 s simulated (real time)"."""
+        pace = "real time" if abs(self.speed - 1.0) < 1e-9 else f"{self.speed:.3g}x real time"
+        return (f"frames {self.start_frame}–{self.last_frame} at {self.fps:g} fps: {self.duration:.3g} s of "
+                f"playback for {self.sim_duration:.3g} s simulated ({pace})")
+
+
+def plan_frames(n_steps: int, dt: float, fps: float, *, steps_per_frame: int | None = None,
+                start_frame: int = 1) -> FramePlan:
+    """The frames of an export: real time at ``fps`` by default, or every ``steps_per_frame``-th step."""
+    fps = _checks.real("fps", fps, positive=True)
+    dt = _checks.real("dt", dt, positive=True)
+    _checks.integer("start_frame", start_frame, minimum=0)
+    total = n_steps * dt
+    if steps_per_frame is None:
+        times = np.arange(int(np.floor(total * fps * (1 + 1e-12) + 1e-9)) + 1) / fps
+        speed = 1.0
+    else:
+        times = frame_steps(n_steps, steps_per_frame) * dt
+        speed = steps_per_frame * dt * fps
+    return FramePlan(times, fps, int(start_frame), float(speed), float(total))
+
+
+def sample_motion(x, dt: float, times) -> np.ndarray:
+    """x (n_steps+1, P, dim) at the times (S,) [s], linear between steps (exact at multiples of dt)."""
+    x = np.asarray(x, dtype=float)
+    s = np.clip(np.asarray(times, float) / dt, 0, x.shape[0] - 1)
+    n = np.minimum(np.floor(s + 1e-9).astype(int), x.shape[0] - 1)
+    w = np.clip(s - n, 0.0, 1.0)[:, None, None]
+    nxt = np.minimum(n + 1, x.shape[0] - 1)
+    return (1 - w) * x[n] + w * x[nxt]
 
 
 def frame_steps(n_steps: int, steps_per_frame: int = 1) -> np.ndarray:
@@ -68,7 +154,11 @@ def frame_positions(x: np.ndarray, steps_per_frame: int = 1) -> np.ndarray:
 
 
 def write_pc2(path, positions, *, start_frame: float = 1.0, sample_rate: float = 1.0) -> Path:
-    """Write (S, P, 3) positions as a little-endian PC2 point cache (see module docstring)."""
+    """Write (S, P, 3) positions as a little-endian PC2 point cache (see module docstring).
+
+    start_frame is written into the header as given (:func:`export_result` pads the
+    samples for Blender instead and writes 0).
+    """
     pos = _positions(positions)
     header = (b"POINTCACHE2\0" + np.array([1, pos.shape[1]], "<i4").tobytes()
               + np.array([start_frame, sample_rate], "<f4").tobytes()
@@ -92,13 +182,19 @@ def write_mdd(path, positions, *, fps: float) -> Path:
 
 
 def write_obj_sequence(folder, positions, faces=None, *, name: str = "frame",
-                       first: int = 1) -> list[Path]:
+                       first: int = 1, up: str = "z") -> list[Path]:
     """One OBJ file per frame, ``folder/NAME_####.obj`` numbered from ``first``.
 
     faces : (F, 3) 0-based triangle indices (written 1-based as ``f`` lines), or
     None to write the vertices as one ``p`` (points) element.
+    up : "z" writes (x, y, z) as given; "y" writes (x, z, −y), the OBJ convention
+    Blender's importer assumes by default.
     """
+    if up not in UP_AXES:
+        raise ValueError(f"up must be one of {', '.join(UP_AXES)}, got {up!r}")
     pos = _positions(positions)
+    if up == "y":
+        pos = np.stack([pos[:, :, 0], pos[:, :, 2], -pos[:, :, 1]], axis=2)
     folder = Path(folder)
     n_points = pos.shape[1]
     if faces is not None:
@@ -114,7 +210,7 @@ def write_obj_sequence(folder, positions, faces=None, *, name: str = "frame",
         path = folder / f"{name}_{first + k:0{digits}d}.obj"
         body = "".join(f"v {x:.7g} {y:.7g} {z:.7g}\n" for x, y, z in frame.astype(float))
         with atomic_write(path, "w") as f:
-            f.write(f"# {name}: frame {first + k}, {n_points} points\n")
+            f.write(f"# {name}: frame {first + k}, {n_points} points, {up} up\n")
             f.write(f"o {name}\n")
             f.write(body)
             f.write(tail)
@@ -122,15 +218,20 @@ def write_obj_sequence(folder, positions, faces=None, *, name: str = "frame",
     return paths
 
 
-def write_npz(path, x, v=None, *, dt: float, fps: float, steps_per_frame: int = 1, faces=None) -> Path:
-    """Frames of x (and v) (n_steps+1, P, dim) as an npz (see module docstring)."""
+def write_npz(path, x, v=None, *, dt: float, fps: float, steps_per_frame: int | None = 1, faces=None,
+              plan: FramePlan | None = None) -> Path:
+    """Frames of x (and v) (n_steps+1, P, dim) as an npz (see module docstring).
+
+    plan : the frames (default :func:`plan_frames` of fps and steps_per_frame; None: real time).
+    """
     x = np.asarray(x, dtype=float)
-    steps = frame_steps(x.shape[0] - 1, steps_per_frame)
-    fps = _checks.real("fps", fps, positive=True)
-    arrays = {"x": x[steps], "steps": steps, "times": np.arange(steps.size) / fps,
-              "sim_times": steps * float(dt), "fps": np.float64(fps), "dt": np.float64(dt)}
+    plan = plan or plan_frames(x.shape[0] - 1, dt, fps, steps_per_frame=steps_per_frame)
+    steps = np.minimum(np.floor(plan.times / dt + 1e-9).astype(int), x.shape[0] - 1)
+    arrays = {"x": sample_motion(x, dt, plan.times), "steps": steps, "times": np.arange(plan.n_frames) / plan.fps,
+              "sim_times": plan.times, "fps": np.float64(plan.fps), "dt": np.float64(dt),
+              "speed": np.float64(plan.speed)}
     if v is not None:
-        arrays["v"] = np.asarray(v, dtype=float)[steps]
+        arrays["v"] = sample_motion(v, dt, plan.times)
     if faces is not None:
         arrays["faces"] = np.asarray(faces, dtype=np.int64)
     with atomic_write(path) as f:
@@ -140,33 +241,63 @@ def write_npz(path, x, v=None, *, dt: float, fps: float, steps_per_frame: int = 
 
 def export_result(result: Result, format: str, out, *, fps: float | None = None,
                   steps_per_frame: int | None = None, start_frame: float | None = None,
-                  name: str | None = None) -> list[Path]:
+                  name: str | None = None, up: str = "y") -> list[Path]:
     """Export a :class:`ocp.results.Result` in ``format`` (one of :data:`FORMATS`) into folder ``out``.
 
-    fps, steps_per_frame, start_frame : default to the scenario's ``[output]`` settings.
-    name : file stem; default the scenario name. Returns the written paths.
+    fps : default the scenario's ``[output]`` fps. The motion plays in real time
+        unless ``steps_per_frame`` is given (:func:`plan_frames`; the scenario's
+        ``steps_per_frame`` is for its pictures and is not used here).
+    start_frame : scene frame of step 0 (default the scenario's, else 1).
+    up : the up axis of OBJ files ("y", Blender's import default, or "z").
+    name : file stem; default the scenario name. Returns the written paths;
+    :func:`export_plan` gives the frames they hold.
     """
     if format not in FORMATS:
         raise ValueError(f"unknown export format {format!r}{_checks.suggest(str(format), FORMATS)}")
-    output = result.output or {}
-    spf = int(steps_per_frame if steps_per_frame is not None else output.get("steps_per_frame", 1))
-    _checks.integer("steps_per_frame", spf, minimum=1)
-    if fps is None:
-        fps = output.get("fps") or 1.0 / (result.dt * spf)
-    fps = _checks.real("fps", fps, positive=True)
-    start = float(start_frame if start_frame is not None else output.get("start_frame", 1.0))
+    if up not in UP_AXES:
+        raise ValueError(f"up must be one of {', '.join(UP_AXES)}, got {up!r}")
+    plan = export_plan(result, fps=fps, steps_per_frame=steps_per_frame, start_frame=start_frame)
     name = name or (result.scenario or {}).get("name") or "animation"
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if format == "npz":
-        return [write_npz(out / f"{name}.npz", result.x, result.v, dt=result.dt, fps=fps,
-                          steps_per_frame=spf, faces=result.faces)]
-    pos = frame_positions(result.x, spf)
+        return [write_npz(out / f"{name}.npz", result.x, result.v, dt=result.dt, fps=plan.fps,
+                          faces=result.faces, plan=plan)]
+    pos = _positions(sample_motion(_xyz(result.x), result.dt, plan.times))
+    if format == "usd":
+        from .usd import write_usd  # optional dependency (usd-core)
+        return [write_usd(out / f"{name}.usd", pos, fps=plan.fps, start_frame=plan.start_frame, name=name,
+                          faces=result.faces)]
+    padded = np.concatenate([np.repeat(pos[:1], plan.start_frame, axis=0), pos])  # Blender: frame F is sample F
     if format == "pc2":
-        return [write_pc2(out / f"{name}.pc2", pos, start_frame=start)]
+        return [write_pc2(out / f"{name}.pc2", padded, start_frame=0.0)]
     if format == "mdd":
-        return [write_mdd(out / f"{name}.mdd", pos, fps=fps)]
-    return write_obj_sequence(out / f"{name}_obj", pos, result.faces, name=name, first=int(round(start)))
+        return [write_mdd(out / f"{name}.mdd", padded, fps=plan.fps)]
+    return write_obj_sequence(out / f"{name}_obj", pos, result.faces, name=name, first=plan.start_frame, up=up)
+
+
+def export_plan(result: Result, *, fps: float | None = None, steps_per_frame: int | None = None,
+                start_frame: float | None = None) -> FramePlan:
+    """The :class:`FramePlan` :func:`export_result` uses for these arguments (defaults from ``[output]``)."""
+    output = result.output or {}
+    if fps is None:
+        fps = output.get("fps") or 1.0 / result.dt
+    if steps_per_frame is not None:
+        _checks.integer("steps_per_frame", steps_per_frame, minimum=1)
+    start = start_frame if start_frame is not None else output.get("start_frame", 1)
+    if float(start) != int(float(start)):
+        raise ValueError(f"start_frame must be a whole frame number, got {start}")
+    return plan_frames(result.n_steps, result.dt, fps, steps_per_frame=steps_per_frame,
+                       start_frame=int(float(start)))
+
+
+def _xyz(x) -> np.ndarray:
+    x = np.asarray(x, dtype=float)
+    if x.ndim != 3 or x.shape[2] not in (1, 2, 3):
+        raise ValueError(f"x must be (n_steps+1, n_particles, dim) with dim 1..3, got shape {x.shape}")
+    out = np.zeros(x.shape[:2] + (3,))
+    out[:, :, :x.shape[2]] = x
+    return out
 
 
 def _positions(positions) -> np.ndarray:

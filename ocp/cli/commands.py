@@ -15,7 +15,7 @@ import numpy as np
 
 from .. import codegen, plotting
 from .._checks import suggest
-from ..export import export_result
+from ..export import export_plan, export_result
 from ..results import Result, load_result, save_result
 from ..scenario import load_scenario, scenario_from_text
 from ..solution import outcome, summary_line
@@ -131,12 +131,20 @@ def cmd_export(args) -> int:
     result = load_result(source)
     base = source if source.is_dir() else source.parent
     out = Path(args.out) if args.out else base / "export"
-    paths = export_result(result, args.format, out, fps=args.fps, steps_per_frame=args.steps_per_frame,
-                          start_frame=args.start_frame)
+    options = {"fps": args.fps, "steps_per_frame": args.steps_per_frame, "start_frame": args.start_frame}
+    paths = export_result(result, args.format, out, up=args.up, **options)
     if len(paths) == 1:
         say(f"wrote {paths[0]}")
     else:
         say(f"wrote {len(paths)} files: {paths[0]} ... {paths[-1]}")
+    plan = export_plan(result, **options)
+    say(plan.describe())
+    if args.format in ("pc2", "mdd"):
+        say(f"Blender: Mesh Cache modifier, format {args.format.upper()}, its default settings; set the scene to "
+            f"frames {plan.start_frame}–{plan.last_frame} at {plan.fps:g} fps (or use `keyframe blend`)")
+    elif args.format == "obj":
+        say(f"Blender: File > Import > Wavefront (.obj) with Forward {'-Z' if args.up == 'y' else 'Y'}, "
+            f"Up {args.up.upper()} keeps the simulation's axes")
     return EXIT_OK
 
 

@@ -105,18 +105,22 @@ def _add_simulate(sub) -> None:
 
 
 def _add_export(sub) -> None:
-    p = sub.add_parser("export", formatter_class=_RAW, help="export a result to PC2, MDD, OBJ or npz",
+    p = sub.add_parser("export", formatter_class=_RAW, help="export a result to PC2, MDD, OBJ, npz or USD",
                        description="Export a result's trajectory for animation packages: PC2 (Blender Mesh "
                                    "Cache, little-endian), MDD (big-endian), an OBJ sequence (cloth with "
-                                   "faces, flock as points) or npz. Frame k is step k * steps-per-frame.",
+                                   "faces, flock as points), npz or USD (pip install usd-core). The motion "
+                                   "plays in real time at --fps; with --steps-per-frame K frame k is step k*K. "
+                                   "The duration and playback speed are printed.",
                        epilog="example:\n  python -m ocp export out/flock_path/result.npz --format pc2 "
                               "--fps 24 --steps-per-frame 2 --out out/flock_path/export")
     p.add_argument("result", help="result .npz (or its folder)")
     p.add_argument("--format", required=True, choices=FORMATS)
     p.add_argument("--fps", type=float, help="frames per second (default: the scenario's [output] fps)")
     p.add_argument("--steps-per-frame", type=int, metavar="K",
-                   help="simulation steps per frame (default: the scenario's [output] steps_per_frame)")
-    p.add_argument("--start-frame", type=float, metavar="F", help="first frame number (default 1)")
+                   help="show every K-th step per frame instead of real time (plays K*dt*fps times faster)")
+    p.add_argument("--start-frame", type=int, metavar="F", help="scene frame that shows step 0 (default 1)")
+    p.add_argument("--up", choices=("y", "z"), default="y",
+                   help="up axis of OBJ files (default y, Blender's OBJ import default)")
     p.add_argument("--out", metavar="DIR", help="output folder (default: <result folder>/export)")
     p.set_defaults(func=cmd_export)
 

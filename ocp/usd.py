@@ -1,0 +1,94 @@
+"""USD export (Pixar's Universal Scene Description, through the optional ``usd-core`` package).
+
+A cloth (``faces`` given) becomes a ``UsdGeomMesh`` ``/Root/<name>`` with its
+triangles (``faceVertexCounts`` 3, ``faceVertexIndices``) and time-sampled
+``points``; a flock becomes a ``UsdGeomPoints`` with time-sampled ``points`` and a
+constant ``widths``. Frame k is time code ``start_frame + k``; the stage's
+``timeCodesPerSecond`` and ``framesPerSecond`` are the export's fps and its
+start/end time codes the first and last frame, so Blender, Houdini, usdview and
+Omniverse play it at the right speed. ``upAxis`` is Z (the simulation's) and
+``metersPerUnit`` 1. Install the extra with ``pip install ".[usd]"``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ._files import atomic_path
+
+__all__ = ["usd_available", "write_usd"]
+
+INSTALL = 'USD export needs usd-core (Pixar\'s USD library): pip install ".[usd]" (or pip install usd-core)'
+
+
+def usd_available() -> bool:
+    """True when ``pxr`` (usd-core) can be imported."""
+    try:
+        import pxr  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def write_usd(path, positions, *, fps: float, start_frame: int = 1, faces=None, name: str = "particles",
+              width: float | None = None) -> Path:
+    """Write (S, P, 3) positions [m] as a USD stage (.usd, .usda or .usdc by suffix); returns the path.
+
+    faces : (F, 3) 0-based triangles of a cloth, or None for points.
+    width : point diameter [m] of a flock (default 2 % of the motion's extent).
+    """
+    try:
+        from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+    except ImportError:
+        raise ImportError(INSTALL) from None
+    pos = np.asarray(positions, dtype=np.float32)
+    if pos.ndim != 3 or pos.shape[2] != 3 or pos.shape[0] < 1:
+        raise ValueError(f"positions must be (n_frames, n_points, 3), got shape {pos.shape}")
+    if not np.all(np.isfinite(pos)):
+        raise ValueError("positions contain NaN or inf; nothing was written")
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        layer_path = f"{tmp}.layer{path.suffix or '.usd'}"  # USD writes a new file of its own
+        stage = Usd.Stage.CreateNew(layer_path)
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+        UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+        stage.SetTimeCodesPerSecond(float(fps))
+        stage.SetFramesPerSecond(float(fps))
+        stage.SetStartTimeCode(float(start_frame))
+        stage.SetEndTimeCode(float(start_frame + pos.shape[0] - 1))
+        root = UsdGeom.Xform.Define(stage, "/Root")
+        stage.SetDefaultPrim(root.GetPrim())
+        prim_path = Sdf.Path("/Root").AppendChild(_identifier(name))
+        if faces is not None:
+            faces = np.asarray(faces, dtype=np.int64)
+            geom = UsdGeom.Mesh.Define(stage, prim_path)
+            geom.CreateFaceVertexCountsAttr(Vt.IntArray([3] * len(faces)))
+            geom.CreateFaceVertexIndicesAttr(Vt.IntArray([int(i) for i in faces.ravel()]))
+            geom.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+        else:
+            geom = UsdGeom.Points.Define(stage, prim_path)
+            extent = float(np.ptp(pos.reshape(-1, 3), axis=0).max()) or 1.0
+            w = float(width if width is not None else 0.02 * extent)
+            geom.CreateWidthsAttr(Vt.FloatArray([w] * pos.shape[1]))
+        points = geom.CreatePointsAttr()
+        extent_attr = geom.CreateExtentAttr()
+        for k, frame in enumerate(pos):
+            t = Usd.TimeCode(float(start_frame + k))
+            points.Set(Vt.Vec3fArray.FromNumpy(frame), t)
+            lo, hi = frame.min(axis=0), frame.max(axis=0)
+            extent_attr.Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]), t)
+        try:
+            stage.GetRootLayer().Save()
+            del stage
+            Path(layer_path).replace(tmp)
+        finally:
+            Path(layer_path).unlink(missing_ok=True)
+    return path
+
+
+def _identifier(name: str) -> str:
+    """``name`` as a valid USD prim name (letters, digits, underscores; not starting with a digit)."""
+    clean = "".join(c if c.isalnum() or c == "_" else "_" for c in str(name)) or "particles"
+    return clean if not clean[0].isdigit() else "_" + clean
