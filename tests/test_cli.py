@@ -20,7 +20,7 @@ from ocp import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "examples" / "scenarios"
-COMMANDS = ["run", "compare", "simulate", "export", "codegen", "resume"]
+COMMANDS = ["run", "compare", "simulate", "export", "codegen", "resume", "blend"]
 
 
 def _env(**extra):
@@ -391,3 +391,59 @@ def test_ctrl_c_twice_says_so_saves_and_skips_the_pictures(tmp_path):
     assert "pictures skipped" in err and "Traceback" not in err
     assert "INTERRUPTED" in out
     assert ocp.load_result(tmp_path / "result.npz").status == "INTERRUPTED"
+
+
+# ---------------------------------------------------------------------------- blend (a real Blender)
+CHECK_BLEND = """\
+import bpy, json, sys
+out = sys.argv[sys.argv.index("--") + 1]
+scene = bpy.context.scene
+obj = [o for o in scene.objects if o.type == "MESH" and o.modifiers][0]
+mod = obj.modifiers[0]
+frames = {}
+for f in (scene.frame_start, scene.frame_start + 1, scene.frame_start + 7, scene.frame_end):
+    scene.frame_set(f)
+    ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    frames[f] = [list(v.co) for v in ev.data.vertices]
+json.dump({"start": scene.frame_start, "end": scene.frame_end, "fps": scene.render.fps / scene.render.fps_base,
+           "modifier": mod.type, "format": mod.cache_format, "mod_start": mod.frame_start,
+           "faces": len(obj.data.polygons), "frames": frames,
+           "targets": sorted(o.name for o in bpy.data.collections["keyframe targets"].objects),
+           "markers": sorted((m.name, m.frame) for m in scene.timeline_markers)}, open(out, "w"))
+"""
+
+
+@pytest.mark.skipif(shutil.which("blender") is None,
+                    reason="Blender is not on PATH (Debian: apt-get install blender)")
+def test_blend_writes_a_scene_that_plays_the_result_in_real_time(tmp_path, solved):
+    import json
+    blend = tmp_path / "scene.blend"
+    proc = keyframe("blend", solved, "--out", blend, "--fps", 24, cwd=tmp_path, timeout=600)
+    assert "wrote" in proc.stdout and "real time" in proc.stdout
+    check = tmp_path / "check.py"
+    check.write_text(CHECK_BLEND)
+    report = tmp_path / "report.json"
+    subprocess.run(["blender", "-b", str(blend), "--factory-startup", "--python-exit-code", "1", "--python",
+                    str(check), "--", str(report)], check=True, capture_output=True, timeout=600)
+    got = json.loads(report.read_text())
+    result = ocp.load_result(solved)
+    plan = ocp.export.export_plan(result, fps=24)
+    assert (got["start"], got["end"]) == (1, plan.last_frame) and got["fps"] == pytest.approx(24)
+    assert got["modifier"] == "MESH_CACHE" and got["format"] == "PC2" and got["mod_start"] == 0  # defaults
+    x = np.zeros(result.x.shape[:2] + (3,))
+    x[:, :, :2] = result.x
+    for frame, verts in got["frames"].items():
+        t = (int(frame) - 1) / 24  # scene frame 1 is step 0, in real time
+        want = ocp.export.sample_motion(x, result.dt, [t])[0]
+        np.testing.assert_allclose(np.array(verts), want, atol=1e-5)
+    n_kf = len(result.keyframe_errors)
+    assert len(got["targets"]) == n_kf and got["targets"][0].startswith("#1 (step")
+    assert [m[0] for m in got["markers"]] == sorted(f"#{k + 1}" for k in range(n_kf))
+
+
+def test_blend_without_blender_says_how_to_install_it(tmp_path, solved):
+    proc = subprocess.run([sys.executable, "-m", "ocp", "blend", str(solved), "--blender", "no-such-blender"],
+                          cwd=tmp_path, env=_env(BLENDER="", PATH="/nonexistent"), capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 1
+    assert "apt-get install blender" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1

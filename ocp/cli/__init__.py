@@ -1,13 +1,13 @@
 """The command line: ``python -m ocp COMMAND ...`` or the console script ``keyframe``.
 
-Commands: run, compare, simulate, export, codegen, resume (``--help`` on each
+Commands: run, compare, simulate, export, codegen, resume, blend (``--help`` on each
 shows an example). Exit codes: 0 done (converged or stopped at a limit), 1 an
 error (a message, no traceback), 2 bad usage, 130 interrupted by Ctrl-C after
 saving the best iterate.
 
 parser.py builds the argparse parser, commands.py holds the commands,
-session.py runs one solve (progress, periodic saves, Ctrl-C) and progress.py
-prints its progress lines.
+session.py runs one solve (progress, periodic saves, Ctrl-C), progress.py
+prints its progress lines and blend.py writes a Blender scene.
 """
 
 from __future__ import annotations

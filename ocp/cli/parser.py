@@ -10,6 +10,7 @@ import argparse
 
 from ..export import FORMATS
 from ..solvers import available_solvers
+from .blend import add_blend_command
 from .commands import cmd_codegen, cmd_compare, cmd_export, cmd_resume, cmd_run, cmd_simulate
 
 __all__ = ["build_parser"]
@@ -41,6 +42,7 @@ def build_parser(prog: str = "keyframe") -> argparse.ArgumentParser:
     _add_export(sub)
     _add_codegen(sub)
     _add_resume(sub)
+    add_blend_command(sub, _RAW)
     return parser
 
 

@@ -1,0 +1,138 @@
+"""``keyframe blend RESULT``: a ready .blend of a result, written by a real Blender run headless.
+
+Beside the .blend go the PC2 point cache of the motion (real time at the
+scenario's fps, padded so that Blender's default Mesh Cache settings show step 0
+at scene frame 1, :mod:`ocp.export`) and the job file Blender reads. The scene
+holds the mesh (a cloth's triangles, a flock's points as vertices) at step 0, the
+Mesh Cache modifier, the frame range and fps, and every keyframe target (a
+centre of mass as an empty, target positions as a point cloud, a shape's outline
+as a curve, named "#k target (step n, t s)") with a timeline marker "#k" at its
+frame. Without Blender it says how to install it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..export import export_plan, export_result
+from ..keyframes import CenterOfMassKeyframe, StateKeyframe
+from ..plotting import keyframe_label
+from ..plotting.draw import union_outline
+from ..results import load_result
+from ..shapes import ShapeKeyframe
+from .commands import _scenario_from_result
+from .session import say
+
+__all__ = ["INSTALL_BLENDER", "add_blend_command", "blender_path", "cmd_blend"]
+
+INSTALL_BLENDER = ("Blender was not found: install it (Debian/Ubuntu: sudo apt-get install blender; "
+                   "elsewhere https://www.blender.org/download/) or pass --blender PATH")
+#: Seconds a headless Blender run may take.
+TIMEOUT = 600
+
+
+def blender_path(given: str | None = None) -> str | None:
+    """The Blender executable: ``given``, else ``$BLENDER``, else ``blender`` on PATH; None if none exists."""
+    for candidate in (given, os.environ.get("BLENDER"), "blender"):
+        if candidate:
+            found = shutil.which(candidate)
+            if found:
+                return found
+    return None
+
+
+def add_blend_command(sub, formatter) -> None:
+    """Register ``blend`` on the sub-parsers ``sub`` of :func:`ocp.cli.parser.build_parser`."""
+    p = sub.add_parser("blend", formatter_class=formatter, help="write a ready Blender scene (.blend) of a result",
+                       description="Run Blender headless to write a .blend: the mesh with a Mesh Cache modifier "
+                                   "on the exported PC2, the scene's frame range and fps, and the keyframe "
+                                   "targets with timeline markers. Needs Blender (apt-get install blender).",
+                       epilog="example:\n  python -m ocp blend out/flock_path/result.npz --fps 24")
+    p.add_argument("result", help="result .npz (or its folder)")
+    p.add_argument("--out", metavar="FILE.blend", help="the .blend to write (default: <result folder>/<name>.blend)")
+    p.add_argument("--fps", type=float, help="frames per second (default: the scenario's [output] fps); real time")
+    p.add_argument("--start-frame", type=int, metavar="F", help="scene frame that shows step 0 (default 1)")
+    p.add_argument("--blender", metavar="PATH", help="the Blender executable (default: $BLENDER, else blender)")
+    p.set_defaults(func=cmd_blend)
+
+
+def cmd_blend(args) -> int:
+    """``blend RESULT``: export the PC2, write the job, run Blender, report the scene."""
+    exe = blender_path(args.blender)
+    if exe is None:
+        raise ValueError(INSTALL_BLENDER)
+
+    source = Path(args.result)
+    result = load_result(source)
+    folder = source if source.is_dir() else source.parent
+    name = (result.scenario or {}).get("name") or "animation"
+    blend = Path(args.out) if args.out else folder / f"{name}.blend"
+    if blend.suffix != ".blend":
+        raise ValueError(f"--out must name a .blend file, got {blend}")
+    blend.parent.mkdir(parents=True, exist_ok=True)
+    options = {"fps": args.fps, "start_frame": args.start_frame}
+    (pc2,) = export_result(result, "pc2", blend.parent, name=blend.stem, **options)
+    plan = export_plan(result, **options)
+    keyframes = _scenario_from_result(result).problem.keyframes
+    job = {"mesh": {"name": name, "vertices": _xyz(result.x[0]).tolist(),
+                    "faces": [] if result.faces is None else np.asarray(result.faces).tolist()},
+           "pc2": pc2.name, "frame_start": plan.start_frame, "frame_end": plan.last_frame, "fps": plan.fps,
+           "targets": _targets(keyframes, result.dt, plan), "blend": str(blend.resolve())}
+    job_path = blend.with_suffix(".blend.json")
+    job_path.write_text(json.dumps(job))
+    script = Path(__file__).with_name("blender_scene.py")
+    say(f"running {exe} headless to write {blend} ...", file=sys.stderr)
+    t = time.perf_counter()
+    proc = subprocess.run([exe, "-b", "--factory-startup", "--python-exit-code", "1", "--python", str(script),
+                           "--", str(job_path)], capture_output=True, text=True, timeout=TIMEOUT)
+    if proc.returncode != 0 or not blend.exists():
+        tail = " | ".join((proc.stderr or proc.stdout).strip().splitlines()[-3:])
+        raise ValueError(f"Blender failed (exit {proc.returncode}) writing {blend}: {tail}")
+    say(f"wrote {blend} in {time.perf_counter() - t:.1f} s (Blender {_version(proc.stdout)}): {name} with "
+        f"{len(job['mesh']['vertices'])} vertices, Mesh Cache on {pc2.name}, {len(job['targets'])} keyframe "
+        f"target(s)")
+    say(plan.describe())
+    return 0
+
+
+def _xyz(x) -> np.ndarray:
+    x = np.asarray(x, float)
+    out = np.zeros((x.shape[0], 3))
+    out[:, :x.shape[1]] = x
+    return out
+
+
+def _targets(keyframes, dt: float, plan) -> list[dict]:
+    """The keyframe targets as JSON data for :mod:`.blender_scene` (2-D targets at z = 0)."""
+    out = []
+    for k, kf in enumerate(keyframes):
+        frame = plan.start_frame + int(round(kf.step * dt * plan.fps / plan.speed))
+        entry = {"name": f"{keyframe_label(k, kf, dt)} target", "frame": frame}
+        if isinstance(kf, CenterOfMassKeyframe):
+            entry.update(kind="point", points=_xyz(np.asarray(kf.target, float)[None, :]).tolist())
+        elif isinstance(kf, StateKeyframe) and kf.x is not None:
+            entry.update(kind="points", points=_xyz(kf.x).tolist())
+        elif isinstance(kf, ShapeKeyframe):
+            segments = np.asarray(union_outline(kf.polygons))  # (M, 2, 2) in the shape's plane
+            origin, e1, e2 = kf.frame  # z = 0 in 2-D
+            pts = origin + segments[..., :1] * e1 + segments[..., 1:2] * e2
+            entry.update(kind="outline", segments=pts.tolist())
+        else:
+            continue
+        out.append(entry)
+    return out
+
+
+def _version(stdout: str) -> str:
+    for line in stdout.splitlines():
+        if line.startswith("Blender "):
+            return line.split()[1]
+    return "?"
