@@ -311,11 +311,27 @@ class Cloth:
 
     # ------------------------------------------------------------------ helpers
     def index(self, i, j):
-        """Particle index i·cols + j of grid node (i, j) (ints or integer arrays; negatives wrap)."""
+        """Particle index i·cols + j of grid node (i, j) in row i, column j (ints or integer arrays).
+
+        A negative i or j counts from the end, as in Python: −1 is the last row (the
+        free bottom edge of ``Cloth.grid``) or column. Anything outside −rows..rows−1
+        or −cols..cols−1 is a ValueError; it never wraps around onto another row.
+        """
         if self.grid_shape is None:
             raise ValueError("index(i, j) needs a grid cloth (Cloth.grid)")
         rows, cols = self.grid_shape
-        return np.mod(i, rows) * cols + np.mod(j, cols)
+        out = []
+        for name, value, n, what in (("i", i, rows, "rows"), ("j", j, cols, "columns")):
+            a = np.asarray(value)
+            if a.dtype.kind not in "iu" and not (a.size == 0 and a.dtype.kind == "f"):
+                raise TypeError(f"Cloth.index: {name} must be integers, got {a.dtype} {value!r}")
+            bad = a[(a < -n) | (a >= n)]
+            if bad.size:
+                raise ValueError(f"Cloth.index: {name} = {int(bad.flat[0])} is outside the grid's {n} {what} "
+                                 f"(0..{n - 1}, or -{n}..-1 from the end)")
+            out.append(np.where(a < 0, a + n, a).astype(np.int64))
+        index = out[0] * cols + out[1]
+        return int(index) if index.ndim == 0 else index
 
     def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
         """x0 = rest_positions (copy) and v0 = 0, each (n_particles, 3)."""

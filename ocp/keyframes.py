@@ -35,7 +35,13 @@ class Keyframe:
     weight: float
 
     def __post_init__(self):
-        _checks.integer(f"{type(self).__name__}.step", self.step, minimum=0)
+        name = type(self).__name__
+        if isinstance(self.step, (int, np.integer)) and not isinstance(self.step, bool) and self.step < 0:
+            raise ValueError(f"{name}.step must be >= 0, got {self.step}: a keyframe's step is n in 0..n_steps; "
+                             "for the last "
+                             "step give n_steps itself (only scenario files count step = -1 from the end, "
+                             "since they know n_steps when they read it)")
+        _checks.integer(f"{name}.step", self.step, minimum=0)
         _checks.real(f"{type(self).__name__}.weight", self.weight, nonnegative=True)
 
     # -- interface used by ocp.objective ------------------------------------------------

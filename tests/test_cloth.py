@@ -480,3 +480,16 @@ def test_example_smoke_run_reduces_keyframe_error(name, factor, tmp_path):
     assert np.all(after * factor <= before), (before, after)
     for picture in result["pictures"]:
         assert Path(picture).stat().st_size > 1000
+
+
+def test_grid_index_counts_from_the_end_but_never_wraps():
+    cloth = models.Cloth.grid(10, 10)
+    assert cloth.index(0, 0) == 0 and cloth.index(9, 9) == 99
+    assert cloth.index(-1, 0) == 90 and cloth.index(-10, -1) == 9  # from the end, as in Python
+    np.testing.assert_array_equal(cloth.index(9, range(10)), np.arange(90, 100))
+    np.testing.assert_array_equal(cloth.index(-1, np.arange(10)), cloth.index(9, np.arange(10)))
+    for i, j, field in ((10, 0, "i = 10"), (0, 10, "j = 10"), (-11, 0, "i = -11"), (np.array([3, 12]), 0, "i = 12")):
+        with pytest.raises(ValueError, match=field):
+            cloth.index(i, j)  # before, 10 wrapped onto the pinned row 0
+    with pytest.raises(TypeError, match="integers"):
+        cloth.index(1.5, 0)

@@ -158,3 +158,8 @@ def test_save_pictures_removes_pictures_this_result_does_not_have(tmp_path):
     out = ocp.plotting.save_pictures(problem, problem.simulate(), tmp_path, mp4=False)
     assert set(out) == {"gif", "storyboard", "keyframe errors"}  # no controls: no effort, no convergence
     assert not stale.exists() and not old.exists() and keep.exists()
+
+
+def test_a_negative_keyframe_step_in_the_api_names_the_fix():
+    with pytest.raises(ValueError, match="for the last step give n_steps itself"):
+        ocp.CenterOfMassKeyframe(-1, (0.0, 0.0))
