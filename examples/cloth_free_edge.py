@@ -86,6 +86,7 @@ def main(smoke: bool = False, out: str | Path = "out/cloth_free_edge", solver=No
     solver = solver or scenario.solver(verbose=not smoke)
     before = problem.keyframe_errors()
     t = time.perf_counter()
+    print(f"solving {problem!r} (compiles the problem first; cached after the first run) ...", flush=True)
     sol = ocp.solve(problem, solver)
     wall = time.perf_counter() - t
     print(sol.summary())
@@ -93,6 +94,7 @@ def main(smoke: bool = False, out: str | Path = "out/cloth_free_edge", solver=No
           f"{sol.iterations} iterations, {wall:.1f} s")
     print(f"keyframe errors [m] (sine wave, V): uncontrolled {np.round(before, 4)}, "
           f"controlled {np.round(sol.keyframe_errors, 4)}")
+    print("writing pictures ...", flush=True)
     paths = pictures(problem, cloth, sol, out)
     print("wrote", ", ".join(str(p) for p in paths))
     return {"solution": sol, "problem": problem, "before": before, "after": sol.keyframe_errors,

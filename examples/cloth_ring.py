@@ -108,8 +108,12 @@ def main(smoke: bool = False, out: str | Path = "out/cloth_ring", solver=None) -
     uncontrolled = problem.simulate()
     before = problem.keyframe_errors(trajectory=uncontrolled)
     t = time.perf_counter()
+    print("stage 1 of 2: steer the fall above the ring (first keyframe only; compiles the problem first) ...",
+          flush=True)
     fall = ocp.solve(problem.replace(keyframes=problem.keyframes[:1]),
-                     solver or scenario.solver(max_iter=20 if smoke else 40))
+                     solver or scenario.solver(max_iter=20 if smoke else 40, verbose=not smoke))
+    print(f"stage 1 done in {time.perf_counter() - t:.1f} s: {fall.summary()}", flush=True)
+    print("stage 2 of 2: all keyframes, warm-started from stage 1 ...", flush=True)
     sol = ocp.solve(problem, solver or scenario.solver(verbose=not smoke), u0=fall.u)
     wall = time.perf_counter() - t
     print(sol.summary())
@@ -117,6 +121,7 @@ def main(smoke: bool = False, out: str | Path = "out/cloth_ring", solver=None) -
           f"{fall.iterations} + {sol.iterations} iterations, {wall:.1f} s")
     print(f"keyframe errors [m] (above the ring, on the ring, middle through the hole): "
           f"uncontrolled {np.round(before, 4)}, controlled {np.round(sol.keyframe_errors, 4)}")
+    print("writing pictures ...", flush=True)
     paths = pictures(problem, cloth, obstacles, uncontrolled, sol, out)
     print("wrote", ", ".join(str(p) for p in paths))
     return {"solution": sol, "problem": problem, "uncontrolled": uncontrolled, "before": before,

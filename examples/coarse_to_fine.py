@@ -123,11 +123,13 @@ def main(smoke: bool = False, out: str | Path = "out/coarse_to_fine", solver=Non
     """
     out = Path(out)
     (n_c, N_c), (n_f, N_f), iters = ((5, 100), (7, 120), 20) if smoke else ((7, 140), (13, 200), 300)
-    solver = solver or ocp.LBFGS(max_iter=iters)
+    solver = solver or ocp.LBFGS(max_iter=iters, verbose=not smoke)
     coarse, fine = build(n_c, N_c), build(n_f, N_f)
     t = time.perf_counter()
+    print(f"compiling the coarse ({n_c}×{n_c}) and fine ({n_f}×{n_f}) problems ...", flush=True)
     coarse, fine = coarse.compile(), fine.compile()               # compiled once, outside the timings
     t_compile = time.perf_counter() - t
+    print(f"compiled in {t_compile:.1f} s; 1/3: coarse solve ...", flush=True)
 
     t = time.perf_counter()
     coarse_sol = ocp.solve(coarse, solver)
@@ -136,9 +138,11 @@ def main(smoke: bool = False, out: str | Path = "out/coarse_to_fine", solver=Non
     u0 = ocp.transfer_controls(coarse, coarse_sol.u, fine)
     t_transfer = time.perf_counter() - t
     t = time.perf_counter()
+    print(f"coarse done in {t_coarse:.1f} s; 2/3: fine solve warm-started from the coarse forces ...", flush=True)
     warm = ocp.solve(fine, solver, u0=u0)
     t_warm = time.perf_counter() - t
     t = time.perf_counter()
+    print(f"warm done in {t_warm:.1f} s; 3/3: fine solve from zero forces (cold) ...", flush=True)
     cold = ocp.solve(fine, solver)
     t_cold = time.perf_counter() - t
 

@@ -2,8 +2,10 @@
 # # L-BFGS-B against IPOPT on the same flock problem
 #
 # Both solve the same single-shooting NLP, min_u φ(u), with the gradient from
-# the adjoint sweep: L-BFGS-B (the original paper's optimiser, through scipy)
-# and IPOPT (interior point, limited-memory Hessian, through casadi.nlpsol).
+# the adjoint sweep: L-BFGS-B (the original paper's optimiser, through scipy;
+# ``method="scipy"``, since without bounds ``ocp.LBFGS()`` runs the lean two-loop
+# method instead) and IPOPT (interior point, limited-memory Hessian, through
+# casadi.nlpsol). Each solve prints its progress (one line per iteration).
 # Prints a side-by-side table and writes a convergence plot.
 #
 # Run it: ``python examples/flock_compare.py`` (``OCP_SMOKE=1`` for a small version).
@@ -45,10 +47,13 @@ def main(smoke: bool = False, out: str | Path = "out/flock_compare") -> dict:
     out = Path(out)
     problem = build(smoke)
     max_iter = 100 if smoke else 300
-    solutions = {
-        "L-BFGS-B": ocp.solve(problem, ocp.LBFGS(max_iter=max_iter, gtol=1e-8)),
-        "IPOPT": ocp.solve(problem, ocp.Ipopt(max_iter=max_iter, tol=1e-8)),
-    }
+    verbose = not smoke
+    solutions = {}
+    for name, solver in (("L-BFGS-B", ocp.LBFGS(max_iter=max_iter, gtol=1e-8, method="scipy", verbose=verbose)),
+                         ("IPOPT", ocp.Ipopt(max_iter=max_iter, tol=1e-8, verbose=verbose))):
+        print(f"solving with {name} (compiling the problem first, cached after the first run) ...", flush=True)
+        solutions[name] = ocp.solve(problem, solver)
+        print(solutions[name].summary(), flush=True)
     print(table(solutions))
     ocp.plotting.plot_convergence(solutions, out / "flock_compare_convergence.png")
     return {"problem": problem, "solutions": solutions, "before": problem.keyframe_errors(),
