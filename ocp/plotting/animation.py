@@ -20,6 +20,7 @@ from ..keyframes import CenterOfMassKeyframe
 from ..shapes import ShapeKeyframe
 from ._motion import motion
 from .draw import FADED, draw_obstacles, draw_targets_2d, draw_targets_3d
+from .labels import keyframe_number
 
 __all__ = ["animate", "ffmpeg_path", "mp4_available"]
 
@@ -29,14 +30,16 @@ def animate(trajectory, path, keyframes=(), *, faces=None, fps: int = 20, stride
     """Animated GIF (or MP4 if ``path`` ends in .mp4 and ffmpeg exists) of the motion.
 
     trajectory : Trajectory, Solution, Result, or an array x of shape (n_steps+1, n_particles, dim) [m].
-    keyframes : drawn in red; the next keyframe ahead of the current step is solid, the others faint.
+    keyframes : drawn in red; the next keyframe ahead of the current step is solid, the others faint,
+        and the title names it (#1, #2, … as in every picture) with the step and time.
     faces : (n_faces, 3) triangles of a cloth (3-D).
     fps : frames per second; stride : simulation steps per frame.
     reference : optional second trajectory (e.g. uncontrolled), drawn grey (2-D).
     obstacles : obstacles of :mod:`models.obstacles`, drawn in every frame (3-D).
     The file is written atomically; returns its path.
     """
-    x = motion(trajectory).x
+    run = motion(trajectory)
+    x, dt = run.x, run.dt
     keyframes = tuple(keyframes)
     if x.shape[2] == 2:
         fig, ax, targets, move = _layout_2d(x, keyframes, None if reference is None else motion(reference).x)
@@ -48,7 +51,11 @@ def animate(trajectory, path, keyframes=(), *, faces=None, fps: int = 20, stride
         for k, artist in targets:
             artist.set_alpha(1.0 if active is None or k == active else FADED)
         move(n)
-        ax.set_title(f"{title + ': ' if title else ''}step {n}")
+        when = f"step {n}" + ("" if dt is None else f", t = {n * dt:.2f} s")
+        ahead = "" if active is None else (
+            f"   {'next' if keyframes[active].step >= n else 'last'}: keyframe {keyframe_number(active)} "
+            f"at step {keyframes[active].step}")
+        ax.set_title(f"{title + ': ' if title else ''}{when}{ahead}", fontsize=9)
         return []
 
     frames = list(range(0, x.shape[0], max(int(stride), 1)))

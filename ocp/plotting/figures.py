@@ -21,6 +21,8 @@ __all__ = ["plot_convergence", "plot_keyframe_errors", "plot_trajectories", "sav
 
 #: Resolution of the written pictures [dots per inch].
 DPI = 110
+#: Labels of plot_convergence shown as the solver's real name.
+_REGISTRY_NAMES = ("lbfgs", "ipopt", "ipopt-ms")
 #: At most this many particle paths are drawn in 3-D.
 MAX_PATHS_3D = 200
 
@@ -105,7 +107,7 @@ def plot_convergence(solutions: dict, path=None, *, log_time: bool = False):
     for j, (name, sol) in enumerate(solutions.items()):
         run = motion(sol)
         color = f"C{j % 10}"
-        label = solver_title(name, run.stats) if name in ("lbfgs", "ipopt") else str(name)
+        label = solver_title(run.solver or name, run.stats) if name in _REGISTRY_NAMES else str(name)
         h = np.maximum(np.asarray(run.history, float), 1e-300)
         h = np.where(np.isfinite(h), h, np.nan)
         best = np.fmin.accumulate(h) if h.size else h

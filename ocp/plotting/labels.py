@@ -37,7 +37,7 @@ def keyframe_label(k: int, kf, dt: float | None = None) -> str:
 
 
 #: What each solver and L-BFGS method is called in pictures.
-_SOLVERS = {"lbfgs": "L-BFGS", "ipopt": "IPOPT"}
+_SOLVERS = {"lbfgs": "L-BFGS", "ipopt": "IPOPT", "ipopt-ms": "IPOPT"}
 _METHODS = {"two-loop": "L-BFGS (two-loop, strong Wolfe)", "lean": "L-BFGS (two-loop, strong Wolfe)",
             "scipy": "L-BFGS-B (scipy)"}
 
