@@ -338,6 +338,7 @@ def test_no_pictures_removes_the_pictures_of_an_earlier_run(tmp_path):
 @pytest.mark.parametrize("args, needle", [
     (["run", "{folder}"], "run needs a scenario .toml file"),
     (["resume", str(SCENARIOS / "flock_path.toml")], "resume continues a saved result"),
+    (["export", str(SCENARIOS / "flock_path.toml"), "--format", "pc2"], "is a scenario, not a saved result"),
 ])
 def test_wrong_kind_of_file_is_one_line_with_the_fix(tmp_path, args, needle):
     args = [a.format(folder=tmp_path) for a in args]

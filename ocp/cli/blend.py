@@ -26,9 +26,8 @@ from ..export import export_plan, export_result
 from ..keyframes import CenterOfMassKeyframe, StateKeyframe
 from ..plotting import keyframe_label
 from ..plotting.draw import union_outline
-from ..results import load_result
 from ..shapes import ShapeKeyframe
-from .commands import _scenario_from_result
+from .commands import _scenario_from_result, load_saved
 from .session import say
 
 __all__ = ["INSTALL_BLENDER", "add_blend_command", "blender_path", "cmd_blend"]
@@ -71,7 +70,7 @@ def cmd_blend(args) -> int:
         raise ValueError(INSTALL_BLENDER)
 
     source = Path(args.result)
-    result = load_result(source)
+    result = load_saved(source)
     folder = source if source.is_dir() else source.parent
     name = (result.scenario or {}).get("name") or "animation"
     blend = Path(args.out) if args.out else folder / f"{name}.blend"

@@ -103,7 +103,7 @@ def cmd_simulate(args) -> int:
     else:
         scenario = load_scenario(source, smoke=True if args.smoke else None)
         if args.controls:
-            u = load_result(args.controls).u
+            u = load_saved(args.controls).u
             origin = f"the controls of {args.controls}"
     if u is not None:
         u = _check_controls(scenario, u, origin)
@@ -128,7 +128,7 @@ def cmd_simulate(args) -> int:
 def cmd_export(args) -> int:
     """``export RESULT --format F``: write the trajectory for animation packages."""
     source = Path(args.result)
-    result = load_result(source)
+    result = load_saved(source)
     base = source if source.is_dir() else source.parent
     out = Path(args.out) if args.out else base / "export"
     options = {"fps": args.fps, "steps_per_frame": args.steps_per_frame, "start_frame": args.start_frame}
@@ -159,6 +159,14 @@ def cmd_codegen(args) -> int:
 
 
 # ---------------------------------------------------------------------------- helpers
+def load_saved(path) -> Result:
+    """:func:`ocp.load_result`, refusing a scenario file in one line with the fix."""
+    if Path(path).suffix == ".toml":
+        raise ValueError(f"{path} is a scenario, not a saved result (result.npz or its folder): solve it "
+                         f"first with `keyframe run {path}`")
+    return load_result(path)
+
+
 def _load(args):
     """The scenario of ``args.scenario``, announced with its loading time; a folder or a result is refused."""
     path = Path(args.scenario)
