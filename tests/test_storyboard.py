@@ -79,7 +79,8 @@ def test_storyboard_has_a_panel_for_the_start_and_each_keyframe_step(tmp_path):
     assert titles[3].startswith("#3, #4   step 10")
     assert f"#4 error {errors[3]:.3g} m/s" in titles[3]
     legend = [t.get_text() for t in fig.legends[0].get_texts()]
-    assert legend == ["start", "path since the previous panel", "at the step", "target", "uncontrolled, same step"]
+    assert legend == ["start", "path since the previous panel", "at the step", "target region",
+                      "target centre of mass", "centre of mass", "uncontrolled, same step"]
     with Image.open(tmp_path / "story.png") as im:
         assert im.width > 4 * 300 and im.height > 300
 

@@ -65,7 +65,7 @@ def plot_effort(problem, result, path=None, *, title=None):
     ax.plot(t, np.sqrt(np.mean(norms**2, axis=1)), "-", color="tab:blue", lw=1.5, label="RMS over particles")
     for (label, values), style in zip(natural_forces(problem).items(), ("--", ":"), strict=False):
         ax.plot(t, values, style, color="0.35", lw=1.2, label=label)
-    top = ax.get_ylim()[1]
+    top = 1.08 * ax.get_ylim()[1]
     for k, kf in enumerate(problem.keyframes):
         ax.axvline(kf.step * problem.dt, color="0.6", ls=":", lw=0.8)
         ax.text(kf.step * problem.dt, top, keyframe_number(k), ha="center", va="bottom", fontsize=8)

@@ -96,8 +96,8 @@ def plot_storyboard(problem, result, path=None, *, reference=None, faces=None, o
             lines.append("initial state x_0")
         ax.set_title("\n".join(lines), fontsize=9)
         previous = n
-    fig.legend(handles=_legend(ref is not None, mesh, any(isinstance(kf, ShapeKeyframe) for kf in kfs)),
-               loc="lower center", ncol=6, fontsize=9, frameon=False)
+    fig.legend(handles=_legend(ref is not None, mesh, kfs, dim), loc="lower center", ncol=7, fontsize=9,
+               frameon=False)
     if title:
         fig.suptitle(title)
     total = height * nrows + legend_h
@@ -182,7 +182,7 @@ def _panel_3d(ax, x, ref, kfs, n, previous, box, faces, obstacles) -> None:
     ax.tick_params(labelsize=6)
 
 
-def _legend(has_reference: bool, mesh: bool, shapes: bool) -> list:
+def _legend(has_reference: bool, mesh: bool, keyframes, dim: int = 2) -> list:
     """Proxy artists explaining every panel's marks."""
     if mesh:
         handles = [Patch(color=START_COLOR, alpha=0.75, label="start"),
@@ -191,8 +191,20 @@ def _legend(has_reference: bool, mesh: bool, shapes: bool) -> list:
         handles = [Line2D([], [], ls="", marker="o", ms=4, color=START_COLOR, label="start"),
                    Line2D([], [], color=PATH_COLOR, lw=1, alpha=0.6, label="path since the previous panel"),
                    Line2D([], [], ls="", marker=".", ms=7, color=STATE_COLOR, label="at the step")]
-    handles.append(Patch(facecolor=TARGET_FILL if shapes else "none", edgecolor=TARGET_COLOR, lw=2,
-                         label="target"))
+    kinds = {type(kf) for kf in keyframes}
+    if ShapeKeyframe in kinds:
+        handles.append(Patch(facecolor=TARGET_FILL, edgecolor=TARGET_COLOR, lw=2, label="target region"))
+    if CenterOfMassKeyframe in kinds:
+        handles.append(Line2D([], [], ls="", marker="x", ms=8, mew=2, color=TARGET_COLOR,
+                              label="target centre of mass"))
+        if not mesh:
+            handles.append(Line2D([], [], ls="", marker="+", ms=9, mew=2, color=STATE_COLOR,
+                                  label="centre of mass"))
+    if any(getattr(kf, "x", None) is not None and not isinstance(kf, (ShapeKeyframe, CenterOfMassKeyframe))
+           for kf in keyframes):
+        handles.append(Line2D([], [], ls="", marker="o", ms=5, mfc="none" if dim == 2 else TARGET_COLOR,
+                              color=TARGET_COLOR,
+                              label="target positions"))
     if has_reference:
         handles.append(Patch(color=REFERENCE_COLOR, alpha=0.5, label="uncontrolled, same step"))
     return handles
