@@ -44,6 +44,8 @@ def main(smoke: bool = False, out: str | Path = "out/flock_path", solver=None) -
     fig.axes[0].plot(curve[:, 0], curve[:, 1], "--", color="tab:red", lw=1)
     com = ocp.Trajectory(sol.x, sol.v, problem.dt).center_of_mass(flock.masses)
     fig.axes[0].plot(com[:, 0], com[:, 1], "-", color="k", lw=2, label="centre of mass")
+    fig.axes[0].plot([], [], "--", color="tab:red", lw=1, label="the S-curve")
+    fig.axes[0].legend(fontsize=7)
     out.mkdir(parents=True, exist_ok=True)
     fig.savefig(out / "flock_path.png", dpi=110)
     return {"solution": sol, "problem": problem, "before": before, "after": sol.keyframe_errors,

@@ -18,6 +18,7 @@ from matplotlib.collections import LineCollection
 
 from ..keyframes import CenterOfMassKeyframe, StateKeyframe
 from ..shapes import ShapeKeyframe
+from .labels import keyframe_number
 
 __all__ = ["FADED", "TARGET_COLOR", "TARGET_FILL", "draw_keyframe_states_2d", "draw_obstacles", "draw_targets_2d",
            "draw_targets_3d", "union_outline"]
@@ -128,10 +129,27 @@ def draw_targets_3d(ax, keyframes, active=None) -> list:
 
 
 def draw_keyframe_states_2d(ax, keyframes, x) -> None:
-    """The targets, and the particles x[kf.step] (n_particles, 2) [m] at each keyframe step in black."""
+    """The targets, numbered #1, #2, …, and the particles x[kf.step] (n_particles, 2) [m] at each keyframe step."""
     draw_targets_2d(ax, keyframes)
-    for kf in keyframes:
+    for k, kf in enumerate(keyframes):
         ax.plot(x[kf.step][:, 0], x[kf.step][:, 1], ".", color="k", ms=4, zorder=5)
+        anchor = target_anchor_2d(kf)
+        if anchor is not None:
+            ax.annotate(keyframe_number(k), anchor, xytext=(6, 6), textcoords="offset points", color=TARGET_COLOR,
+                        fontsize=9, fontweight="bold", zorder=6)
+
+
+def target_anchor_2d(kf):
+    """(2,) where a keyframe's number is written: a centre-of-mass target, a region's top-right corner, or
+    the first target position; None for a keyframe without target positions."""
+    if isinstance(kf, ShapeKeyframe):
+        pts = np.vstack(kf.polygons)
+        return pts[np.argmax(pts[:, 1] + 1e-6 * pts[:, 0])]
+    if isinstance(kf, CenterOfMassKeyframe):
+        return np.asarray(kf.target, float)[:2]
+    if isinstance(kf, StateKeyframe) and kf.x is not None:
+        return np.asarray(kf.x, float)[0, :2]
+    return None
 
 
 def draw_obstacles(ax, obstacles, lo, hi) -> None:

@@ -51,9 +51,15 @@ def plot_trajectories(trajectory, keyframes=(), path=None, *, title=None, refere
         if reference is not None:
             r = motion(reference).x
             ax.plot(r[:, :, 0], r[:, :, 1], "-", color="0.8", lw=0.5)
-        ax.plot(x[:, :, 0], x[:, :, 1], "-", lw=0.6, alpha=0.7)
+            ax.plot([], [], "-", color="0.8", lw=1, label="uncontrolled paths")
+        ax.plot(x[:, :, 0], x[:, :, 1], "-", color="tab:blue", lw=0.6, alpha=0.5)
+        ax.plot([], [], "-", color="tab:blue", lw=1, label="paths")
         ax.plot(x[0, :, 0], x[0, :, 1], "o", color="tab:green", ms=3, label="start")
         draw_keyframe_states_2d(ax, keyframes, x)
+        if keyframes:
+            ax.plot([], [], ".", color="k", ms=6, label="at the keyframe steps")
+            ax.plot([], [], "-x", color="tab:red", lw=2, ms=8, mew=2, label="targets")
+        ax.legend(fontsize=7, loc="best")
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
