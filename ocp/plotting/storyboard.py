@@ -66,11 +66,12 @@ def plot_storyboard(problem, result, path=None, *, reference=None, faces=None, o
     ncols = min(len(panels), COLUMNS)
     nrows = math.ceil(len(panels) / ncols)
     box = _bounds(traj.x, None if ref is None else ref.x, kfs)
-    if dim == 2:  # panels shaped like the data
+    if dim == 2:  # panels shaped like the data [in]: the axes, plus room for tick labels and titles
         aspect = float(np.clip((box[1][0] - box[0][0]) / (box[1][1] - box[0][1]), 0.5, 2.0))
-        width, height = 3.3 * min(aspect, 1.0) ** 0.5 * max(aspect, 1.0) ** 0.5, 3.3 / max(aspect, 1.0) ** 0.5
-        height = height if aspect >= 1 else 3.3
-        width = width if aspect >= 1 else 3.3 * aspect + 0.7
+        if aspect >= 1:
+            width, height = 3.3 * aspect ** 0.5, 3.3 / aspect ** 0.5
+        else:
+            width, height = 3.3 * aspect + 0.7, 3.3
         width, height = width + 0.5, height + 0.9
     else:
         width, height = 3.8, 4.3
