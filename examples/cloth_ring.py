@@ -108,7 +108,12 @@ def main(smoke: bool = False, out: str | Path = "out/cloth_ring", solver=None) -
     uncontrolled = problem.simulate()
     before = problem.keyframe_errors(trajectory=uncontrolled)
     t = time.perf_counter()
-    stages, u0 = ocp.scenario.solve_stages(scenario)        # the [[stages]] of the scenario file
+    print("the scenario's stages first: steer the fall above the ring (first keyframe only; compiles the "
+          "problem first) ...", flush=True)
+    stages, u0 = ocp.scenario.solve_stages(scenario, verbose=not smoke)   # the [[stages]] of the scenario file
+    for stage, done in zip(scenario.stages, stages):
+        print(f"stage {stage.name!r} done after {time.perf_counter() - t:.1f} s: {done.summary()}", flush=True)
+    print("then all keyframes, warm-started from the stages ...", flush=True)
     sol = ocp.solve(problem, solver or scenario.solver(verbose=not smoke), u0=u0)
     wall = time.perf_counter() - t
     print(sol.summary())
@@ -117,6 +122,7 @@ def main(smoke: bool = False, out: str | Path = "out/cloth_ring", solver=None) -
           f"{counts} iterations, {wall:.1f} s")
     print(f"keyframe errors [m] (above the ring, on the ring, middle through the hole): "
           f"uncontrolled {np.round(before, 4)}, controlled {np.round(sol.keyframe_errors, 4)}")
+    print("writing pictures ...", flush=True)
     paths = pictures(problem, cloth, obstacles, uncontrolled, sol, out)
     print("wrote", ", ".join(str(p) for p in paths))
     return {"solution": sol, "problem": problem, "uncontrolled": uncontrolled, "before": before,
