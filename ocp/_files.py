@@ -6,21 +6,42 @@
 * :func:`atomic_path` is the same for writers that want a file name, not a file
   object (matplotlib's ``savefig`` and animation writers).
 * :func:`to_json` turns numpy scalars and small arrays into plain JSON values.
+* :func:`safe_name` turns a name read from a file into one safe file name.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import re
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["atomic_path", "atomic_write", "to_json", "write_bytes"]
+__all__ = ["atomic_path", "atomic_write", "safe_name", "to_json", "write_bytes"]
 
 #: Arrays up to this many entries are written into JSON as lists; larger ones are dropped.
 JSON_ARRAY_LIMIT = 64
+
+
+#: Longest name :func:`safe_name` returns (file systems allow 255 bytes with the suffixes).
+NAME_LIMIT = 100
+_UNSAFE = re.compile(r"[^A-Za-z0-9_.-]")
+
+
+def safe_name(name, default: str = "scenario") -> str:
+    """``name`` (e.g. a scenario name read from a file) as one plain file name inside a folder.
+
+    Every character but letters, digits, '_', '-' and '.' becomes '_', leading dots
+    are dropped (so no "..", no hidden file), and it is cut to :data:`NAME_LIMIT`
+    characters: no separators, no absolute path, nothing that escapes the folder it
+    is joined to. An empty result (or a non-string) gives ``default``.
+    """
+    if not isinstance(name, str):
+        return default
+    clean = _UNSAFE.sub("_", name).lstrip(".")[:NAME_LIMIT]
+    return clean or default
 
 
 def _umask() -> int:

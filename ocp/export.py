@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _checks
-from ._files import atomic_write
+from ._files import atomic_write, safe_name
 from .results import Result
 
 __all__ = ["FORMATS", "frame_steps", "frame_positions", "write_pc2", "write_mdd",
@@ -144,7 +144,9 @@ def export_result(result: Result, format: str, out, *, fps: float | None = None,
     """Export a :class:`ocp.results.Result` in ``format`` (one of :data:`FORMATS`) into folder ``out``.
 
     fps, steps_per_frame, start_frame : default to the scenario's ``[output]`` settings.
-    name : file stem; default the scenario name. Returns the written paths.
+    name : file stem; default the scenario name. Either is sanitised (:func:`ocp._files.safe_name`:
+        no separators, no "..", nothing absolute), so every file lands inside ``out``.
+        Returns the written paths.
     """
     if format not in FORMATS:
         raise ValueError(f"unknown export format {format!r}{_checks.suggest(str(format), FORMATS)}")
@@ -155,7 +157,7 @@ def export_result(result: Result, format: str, out, *, fps: float | None = None,
         fps = output.get("fps") or 1.0 / (result.dt * spf)
     fps = _checks.real("fps", fps, positive=True)
     start = float(start_frame if start_frame is not None else output.get("start_frame", 1.0))
-    name = name or (result.scenario or {}).get("name") or "animation"
+    name = safe_name(name or (result.scenario or {}).get("name") or "animation", "animation")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if format == "npz":

@@ -14,7 +14,8 @@ A result file ``NAME.npz`` holds plain numeric arrays and one JSON document:
 
 The JSON holds ``format`` ("keyframe-ocp-result"), ``version`` (this module's
 :data:`FORMAT_VERSION`), ``checksum`` (SHA-256 over the arrays' names, dtypes,
-shapes and bytes), the scenario (its TOML text, whether smoke sizes were used,
+shapes and bytes, then the rest of the JSON: :func:`ocp.result_file.result_checksum`),
+the scenario (its TOML text, whether smoke sizes were used,
 and the resolved tables), dt, the solver, its status and statistics, and the
 frame settings. A copy of the JSON is written next to the npz as
 ``NAME.json`` for people and other tools; the npz is the authority.
@@ -31,7 +32,6 @@ A :class:`Result` needs no scenario: :meth:`Result.from_solution` and
 from __future__ import annotations
 
 import datetime as _dt
-import hashlib
 import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -40,12 +40,10 @@ import numpy as np
 
 from . import _checks
 from ._files import atomic_write, to_json
+from .result_file import FORMAT, FORMAT_VERSION, read_result_file, result_checksum
 
 __all__ = ["Result", "save_result", "load_result", "FORMAT_VERSION"]
 
-FORMAT = "keyframe-ocp-result"
-FORMAT_VERSION = 1
-_ARRAYS = ("u", "x", "v", "keyframe_errors", "history", "history_time", "faces")
 #: The keys of a result's ``metadata`` argument (what ``Scenario.record()`` returns).
 METADATA_KEYS = ("scenario", "output")
 
@@ -201,16 +199,9 @@ def _merge_previous(previous: Result | None, history, history_time, sessions: tu
             "iterations": int(iterations), "n_evaluations": int(n_evaluations), "wall_time": float(wall_time)}
 
 
-def checksum(arrays: dict[str, np.ndarray]) -> str:
-    """"sha256:<hex>" over every array's name, dtype, shape and C-order bytes, in name order."""
-    h = hashlib.sha256()
-    for name in sorted(arrays):
-        a = np.ascontiguousarray(arrays[name])
-        h.update(name.encode())
-        h.update(a.dtype.str.encode())
-        h.update(repr(tuple(a.shape)).encode())
-        h.update(a.tobytes())
-    return "sha256:" + h.hexdigest()
+def checksum(arrays: dict[str, np.ndarray], meta: dict | None = None) -> str:
+    """"sha256:<hex>" over the arrays and the metadata (:func:`ocp.result_file.result_checksum`)."""
+    return result_checksum(arrays, meta)
 
 
 def save_result(result: Result, path) -> Path:
@@ -224,7 +215,7 @@ def save_result(result: Result, path) -> Path:
     result = replace(result, created=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"))
     arrays = result.arrays()
     meta = result.metadata()
-    meta["checksum"] = checksum(arrays)
+    meta["checksum"] = checksum(arrays, meta)
     text = json.dumps(meta, indent=1, allow_nan=False)
     with atomic_write(path) as f:
         np.savez_compressed(f, metadata=np.array(text), **arrays)
@@ -236,8 +227,11 @@ def save_result(result: Result, path) -> Path:
 def load_result(path) -> Result:
     """Read a result file written by :func:`save_result` (never unpickles).
 
-    Raises ValueError if the file is not a result, was written by a newer
-    format version, or its checksum does not match (a damaged file).
+    Nothing in the file is trusted (:mod:`ocp.result_file`): a file that is not a
+    result, damaged, truncated, a zip bomb, edited after writing (the checksum
+    covers arrays and metadata), written by a newer format version, or with a
+    field of the wrong type, range or shape raises one ValueError naming the file
+    and the problem.
     """
     path = Path(path)
     if path.is_dir():
@@ -246,33 +240,12 @@ def load_result(path) -> Result:
         path = path.with_suffix(".npz")
     if not path.exists():
         raise FileNotFoundError(f"result file {str(path)!r} does not exist")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except (ValueError, OSError) as exc:
-        raise ValueError(f"{path}: not a readable result file ({exc})") from None
-    if "metadata" not in arrays:
-        raise ValueError(f"{path}: not a keyframe result file (no metadata)")
-    try:
-        meta = json.loads(str(arrays.pop("metadata")))
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: damaged metadata ({exc})") from None
-    if meta.get("format") != FORMAT:
-        raise ValueError(f"{path}: not a keyframe result file (format {meta.get('format')!r})")
-    version = meta.get("version")
-    if not isinstance(version, int) or version > FORMAT_VERSION:
-        raise ValueError(f"{path}: result format version {version!r} is newer than this library "
-                         f"reads ({FORMAT_VERSION}); upgrade keyframe-ocp")
-    if checksum(arrays) != meta.get("checksum"):
-        raise ValueError(f"{path}: checksum mismatch; the file is damaged")
-    missing = [k for k in _ARRAYS if k != "faces" and k not in arrays]
-    if missing:
-        raise ValueError(f"{path}: result file lacks arrays {missing}")
-    return Result(u=arrays["u"], x=arrays["x"], v=arrays["v"], dt=float(meta["dt"]),
-                  objective=float(meta["objective"]), keyframe_errors=arrays["keyframe_errors"],
+    meta, arrays = read_result_file(path)
+    return Result(u=arrays["u"], x=arrays["x"], v=arrays["v"], dt=meta["dt"],
+                  objective=meta["objective"], keyframe_errors=arrays["keyframe_errors"],
                   history=arrays["history"], history_time=arrays["history_time"],
-                  status=meta["status"], solver=meta["solver"], iterations=int(meta["iterations"]),
-                  n_evaluations=int(meta["n_evaluations"]), wall_time=float(meta["wall_time"]),
+                  status=meta["status"], solver=meta["solver"], iterations=meta["iterations"],
+                  n_evaluations=meta["n_evaluations"], wall_time=meta["wall_time"],
                   stats=meta.get("stats", {}), scenario=meta.get("scenario", {}),
                   output=meta.get("output", {}), faces=arrays.get("faces"),
                   sessions=tuple(meta.get("sessions", ())), created=meta.get("created", ""))

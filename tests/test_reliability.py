@@ -80,9 +80,9 @@ def test_time_limit_stops_with_the_best_iterate(solver):
 
 
 def test_ipopt_failure_is_a_status_not_an_exception():
-    # an unavailable linear solver makes IPOPT fail at start-up
+    # an option value IPOPT rejects makes it fail at start-up
     problem = log_spring_problem(target=-0.5)
-    sol = ocp.solve(problem, ocp.Ipopt(codegen=False, options={"linear_solver": "ma57"}))
+    sol = ocp.solve(problem, ocp.Ipopt(codegen=False, options={"bound_frac": 0.9}))  # out of IPOPT's range (0, 0.5]
     assert sol.status is ocp.Status.FAILED
     assert np.all(np.isfinite(sol.u))
     assert sol.stats["return_status"]

@@ -15,6 +15,7 @@ import numpy as np
 
 from .. import codegen, plotting
 from .._checks import suggest
+from .._files import safe_name
 from ..export import export_result
 from ..results import Result, load_result, save_result
 from ..scenario import load_scenario, scenario_from_text
@@ -41,19 +42,27 @@ def cmd_run(args) -> int:
 
 
 def cmd_resume(args) -> int:
-    """``resume RESULT``: warm-start from a saved result's controls and update that result."""
+    """``resume RESULT``: warm-start from a saved result's controls and update that result.
+
+    The result is loaded and checked first (checksum over arrays and metadata, every
+    field validated); then only its stored scenario text is run again, through the
+    same loader as a scenario file (so its solver options pass the IPOPT allow-list).
+    """
     source = Path(args.result)
     previous = load_result(source)
     if source.is_dir():
         source = source / "result.npz"
-    scenario = _scenario_from_result(previous)
+    scenario = _scenario_from_result(previous, source)
     u0 = _check_controls(scenario, previous.u, str(source))
     solver_name = args.solver or previous.solver or scenario.solver_name
     out = Path(args.out) if args.out else source.parent
     result_path = out / "result.npz" if args.out else source.with_suffix(".npz")
     if not args.quiet:
-        say(f"resuming {source} ({previous.status}, objective {previous.objective:.6g}, "
-            f"{previous.iterations} iterations so far)", file=sys.stderr)
+        origin = (previous.scenario or {}).get("path") or "no file (made from text)"
+        say(f"resuming {source}: scenario {scenario.name!r} (originally from {origin}; run again from the "
+            f"text stored in the result{', smoke sizes' if scenario.smoke else ''}), {previous.status}, "
+            f"objective {previous.objective:.6g}, {previous.iterations} iterations so far, "
+            f"solver {solver_name}", file=sys.stderr)
     result, interrupted = _session(args, scenario, solver_name, result_path, previous=previous).run(u0)
     pictures = {} if args.no_pictures else _pictures(scenario, result, out, result_path.stem, convergence=True)
     _report(result, result_path, pictures)
@@ -93,7 +102,7 @@ def cmd_simulate(args) -> int:
         if args.controls:
             raise ValueError("give either a result file or a scenario with --controls, not both")
         saved = load_result(source)
-        scenario = _scenario_from_result(saved)
+        scenario = _scenario_from_result(saved, source)
         u, origin = saved.u, f"the controls of {source}"
     else:
         scenario = load_scenario(source, smoke=True if args.smoke else None)
@@ -145,7 +154,7 @@ def _load(args):
 
 
 def _out_dir(args, scenario) -> Path:
-    return Path(args.out) if args.out else Path("out") / scenario.name
+    return Path(args.out) if args.out else Path("out") / safe_name(scenario.name)
 
 
 def _session(args, scenario, solver_name: str, result_path: Path, **options) -> SolveSession:
@@ -153,12 +162,24 @@ def _session(args, scenario, solver_name: str, result_path: Path, **options) -> 
                         quiet=args.quiet, save_every=args.save_every, **options)
 
 
-def _scenario_from_result(result: Result):
+def _scenario_from_result(result: Result, source) -> object:
+    """The scenario a (loaded, checked) result was made from, rebuilt from its stored text.
+
+    The text goes through the scenario loader like any file; the rebuilt problem must
+    match the result (dt, steps, particles), else the file is refused.
+    """
     record = result.scenario or {}
-    if "text" not in record:
-        raise ValueError("the result file does not hold its scenario; it cannot be resumed")
-    return scenario_from_text(record["text"], source=f"{record.get('name', 'scenario')} (saved in the result)",
-                              smoke=bool(record.get("smoke", False)), name=record.get("name"))
+    if not isinstance(record.get("text"), str):
+        raise ValueError(f"{source}: the result file does not hold its scenario; it cannot be resumed")
+    name = safe_name(record.get("name"))
+    scenario = scenario_from_text(record["text"], source=f"scenario {name!r} (saved in {source})",
+                                  smoke=bool(record.get("smoke", False)), name=name)
+    problem = scenario.problem
+    if problem.dt != result.dt or (problem.n_steps + 1, *problem.x0.shape) != tuple(result.x.shape):
+        raise ValueError(f"{source}: the stored scenario (dt {problem.dt}, {problem.n_steps} steps, "
+                         f"{problem.x0.shape[0]} particles) does not match the saved trajectory "
+                         f"(dt {result.dt}, shape {result.x.shape[:2]}); the file is damaged")
+    return scenario
 
 
 def _check_controls(scenario, u, source: str) -> np.ndarray:

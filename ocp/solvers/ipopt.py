@@ -40,6 +40,7 @@ from .. import _checks
 from ..solution import Solution, Status
 from ..transcription import NLP, TRANSCRIPTIONS, transcribe
 from .base import AbstractSolver, renamed_field, stopping_status
+from .ipopt_options import check_options
 from .tracking import Tracker
 
 __all__ = ["Ipopt"]
@@ -152,7 +153,9 @@ class Ipopt(AbstractSolver):
     verbose : print one line per iteration (:class:`ocp.solvers.progress.ProgressPrinter`).
     print_level : IPOPT's own output level (0 = silent).
     callback : called with an :class:`ocp.Iterate` after each iteration.
-    options : further IPOPT options, e.g. {"mu_strategy": "adaptive"}.
+    options : further IPOPT options, e.g. {"mu_strategy": "adaptive"}, from the allow-list
+        :data:`ocp.solvers.ipopt_options.ALLOWED_OPTIONS` (``hsllib``, ``output_file``, …
+        and CasADi's own nlpsol options are refused: they load code or write files).
     blas_threads : BLAS threads during the solve.
     codegen : evaluate through generated C, compiled once and cached (default;
         see :class:`ocp.LBFGS`). False: CasADi's VM. Single shooting uses the
@@ -193,8 +196,8 @@ class Ipopt(AbstractSolver):
                              f"transcription's default), got {self.hessian!r}")
         if self.time_limit is not None:
             _checks.real("Ipopt.time_limit", self.time_limit, positive=True)
-        if not isinstance(self.options, dict):
-            raise TypeError("Ipopt.options must be a dict of IPOPT option names to values")
+        # the allow-list (ocp.solvers.ipopt_options): no option may load code or touch files
+        check_options(self.options)
 
     @property
     def name(self) -> str:
@@ -225,8 +228,7 @@ class Ipopt(AbstractSolver):
         }
         if self.time_limit is not None:
             opts["ipopt.max_wall_time"] = float(self.time_limit)
-        for k, v in self.options.items():
-            opts[k if "." in k else f"ipopt.{k}"] = v
+        opts.update(check_options(self.options))
         return opts
 
     def transcribe(self, problem, u0: np.ndarray) -> NLP:
