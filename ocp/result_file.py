@@ -135,7 +135,8 @@ def _read_array(zf: zipfile.ZipFile, info: zipfile.ZipInfo) -> np.ndarray:
         else:
             raise _Damaged(f"array {name!r} has an unknown .npy version {version}")
         if dtype.hasobject:
-            raise _Damaged(f"array {name!r} holds Python objects; result files hold numbers only (nothing is unpickled)")
+            raise _Damaged(f"array {name!r} holds Python objects; result files hold numbers only "
+                           "(nothing is unpickled)")
         nbytes = math.prod(shape) * dtype.itemsize
         if nbytes > info.file_size:
             raise _Damaged(f"array {name!r} claims {shape} of {dtype} ({nbytes} bytes) but its member holds "

@@ -82,7 +82,7 @@ def test_time_limit_stops_with_the_best_iterate(solver):
 def test_ipopt_failure_is_a_status_not_an_exception():
     # an option value IPOPT rejects makes it fail at start-up
     problem = log_spring_problem(target=-0.5)
-    sol = ocp.solve(problem, ocp.Ipopt(codegen=False, options={"bound_frac": 0.9}))  # out of IPOPT's range (0, 0.5]
+    sol = ocp.solve(problem, ocp.Ipopt(codegen=False, options={"nlp_lower_bound_inf": 1e30}))  # above nlp_upper_bound_inf
     assert sol.status is ocp.Status.FAILED
     assert np.all(np.isfinite(sol.u))
     assert sol.stats["return_status"]
