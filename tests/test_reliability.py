@@ -82,7 +82,8 @@ def test_time_limit_stops_with_the_best_iterate(solver):
 def test_ipopt_failure_is_a_status_not_an_exception():
     # an option value IPOPT rejects makes it fail at start-up
     problem = log_spring_problem(target=-0.5)
-    sol = ocp.solve(problem, ocp.Ipopt(codegen=False, options={"nlp_lower_bound_inf": 1e30}))  # above nlp_upper_bound_inf
+    # (nlp_lower_bound_inf above nlp_upper_bound_inf)
+    sol = ocp.solve(problem, ocp.Ipopt(codegen=False, options={"nlp_lower_bound_inf": 1e30}))
     assert sol.status is ocp.Status.FAILED
     assert np.all(np.isfinite(sol.u))
     assert sol.stats["return_status"]
