@@ -11,11 +11,25 @@ CasADi version, the generated source, the compiler (resolved path and its
 ``--version`` output), all its flags and the host CPU (machine, model name and
 feature flags, which ``-march=native`` depends on).
 
-Writes are atomic (:mod:`ocp._files`): every file is written under a temporary
-name in the same folder and moved into place, so two processes building
-the same entry at once both succeed and a reader never sees half a file. A
-library is loaded only if the SHA-256 of its bytes matches its sidecar, so a
-truncated, overwritten or foreign ``.so`` is rebuilt instead of loaded.
+Writes are atomic: every file is written under a temporary name in the same
+folder (created exclusively, mode 0600, the library 0700) and moved into place,
+so two processes building the same entry at once both succeed and a reader
+never sees half a file. A library is loaded only if the SHA-256 of its bytes
+matches its sidecar, so a truncated, overwritten or foreign ``.so`` is rebuilt
+instead of loaded.
+
+The cache trusts no one but the user. The sidecar is not a signature (anyone
+who can write the folder can write a matching one), so a folder, or an entry's
+file, that another user owns or that group or others can write is refused with
+a :class:`~ocp.errors.CodegenWarning`, and the problem is built in a fresh
+private temporary folder instead. Folders are created 0700. The library is never
+loaded by its name in the cache: it is copied (opened without following links)
+into a private file created exclusively, the hash of that copy is checked, and
+the copy is what ``casadi.external`` loads, so swapping the cache file between
+the check and the load changes nothing. A folder that is trusted but read-only
+is still used for hits; new entries are then built privately. The compiler runs
+under a time limit (:data:`COMPILE_TIMEOUT_ENV`, default
+:data:`DEFAULT_COMPILE_TIMEOUT` seconds).
 
 The folder is ``$OCP_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/keyframe-ocp/codegen``,
 else ``~/.cache/keyframe-ocp/codegen``.
@@ -24,6 +38,7 @@ else ``~/.cache/keyframe-ocp/codegen``.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import functools
 import hashlib
 import json
@@ -32,23 +47,48 @@ import platform
 import secrets
 import shlex
 import shutil
+import signal
+import stat
 import subprocess
 import tempfile
 import time
 import warnings
 from pathlib import Path
+from typing import NamedTuple
 
 import casadi as ca
 
-from .._files import atomic_path, write_bytes
 from ..errors import CodegenWarning, CompileError
 
-__all__ = ["CACHE_ENV", "FORMAT", "Entry", "compiler_identity", "cpu_identity", "default_cache_dir", "find_compiler",
-           "make_key", "sha256_file", "usable_dir"]
+__all__ = ["CACHE_ENV", "COMPILE_TIMEOUT_ENV", "DEFAULT_COMPILE_TIMEOUT", "FORMAT", "CacheDir", "CompileTimeout",
+           "Entry", "compile_timeout", "compiler_identity", "cpu_identity", "default_cache_dir", "find_compiler",
+           "make_key", "private_dir", "sha256_file", "untrusted", "usable_dir"]
 
 CACHE_ENV = "OCP_CACHE_DIR"
 FORMAT = 1  # bump when the layout or the sidecar changes
 _PREFIX = "kf-"
+#: Environment variable with the compiler's time limit [s].
+COMPILE_TIMEOUT_ENV = "OCP_COMPILE_TIMEOUT"
+DEFAULT_COMPILE_TIMEOUT = 300.0
+#: Largest sidecar [bytes] and library [bytes] read from the cache.
+MAX_SIDECAR_BYTES = 1 << 16
+MAX_LIBRARY_BYTES = 1 << 30
+
+
+class CompileTimeout(CompileError):
+    """The C compiler ran past its time limit and was stopped."""
+
+
+class CacheDir(NamedTuple):
+    """Where entries are looked up and built.
+
+    path : the folder.  persistent : entries outlive this process.
+    writable : new entries can be written here (else they are built privately).
+    """
+
+    path: Path
+    persistent: bool
+    writable: bool
 
 
 # ---------------------------------------------------------------------------- folder
@@ -63,31 +103,81 @@ def default_cache_dir() -> Path:
 
 
 @functools.cache
-def _private_dir() -> Path:
-    """A per-process temporary folder, removed at exit (used when the cache is unusable)."""
+def private_dir() -> Path:
+    """A fresh per-process folder (mode 0700, from ``mkdtemp``), removed at exit.
+
+    Used when the cache folder is unusable or untrusted, and for the private
+    copies of libraries that are loaded.
+    """
     path = Path(tempfile.mkdtemp(prefix="keyframe-ocp-codegen-"))
     atexit.register(shutil.rmtree, path, True)
     return path
 
 
-def usable_dir(folder: Path | None) -> tuple[Path, bool]:
-    """(folder to build in, persistent?): the cache folder, created if needed.
+def untrusted(st: os.stat_result, what: str) -> str | None:
+    """Why a file or folder with status ``st`` must not be trusted ("" phrases naming ``what``), or None.
 
-    If it cannot be created or written, warn once per call and return a private
-    temporary folder instead (compiled code still works, it is just not kept).
+    Trusted: owned by this process's effective user and not writable by group or others.
+    """
+    if st.st_uid != os.geteuid():
+        return f"{what} is owned by uid {st.st_uid}, not by you (uid {os.geteuid()})"
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        return f"{what} is writable by group or others (mode {stat.S_IMODE(st.st_mode):o})"
+    return None
+
+
+def _warn(message: str) -> None:
+    warnings.warn(message, CodegenWarning, stacklevel=5)
+
+
+def usable_dir(folder: Path | None) -> CacheDir:
+    """The cache folder to use, created (mode 0700) if needed.
+
+    If it cannot be created, is not a folder, or is untrusted (:func:`untrusted`),
+    warn and return the private temporary folder (compiled code still works, it
+    is just not kept). A trusted folder that is read-only is returned with
+    ``writable=False``: its entries are used, new ones are built privately.
     """
     folder = default_cache_dir() if folder is None else Path(folder).expanduser()
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / f".probe-{os.getpid()}-{secrets.token_hex(4)}"
-        probe.write_bytes(b"")
-        probe.unlink()
-        return folder, True
+        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+        st = os.stat(folder)
     except OSError as exc:
-        warnings.warn(f"the code generation cache folder {str(folder)!r} is not usable ({exc.strerror or exc}); "
-                      f"compiling into a temporary folder for this process only. Set {CACHE_ENV} to a "
-                      "writable folder to keep compiled problems between runs.", CodegenWarning, stacklevel=4)
-        return _private_dir(), False
+        _warn(f"the code generation cache folder {str(folder)!r} is not usable ({exc.strerror or exc}); "
+              f"compiling into a temporary folder for this process only. Set {CACHE_ENV} to a "
+              "writable folder to keep compiled problems between runs.")
+        return CacheDir(private_dir(), False, True)
+    reason = untrusted(st, f"the code generation cache folder {str(folder)!r}")
+    if reason is not None:
+        _warn(f"{reason}: refusing it, since whoever can write it could make this process load their code; "
+              f"compiling into a private temporary folder for this process only. Set {CACHE_ENV} to a folder "
+              "only you can write (chmod 700).")
+        return CacheDir(private_dir(), False, True)
+    return CacheDir(folder, True, _writable(folder))
+
+
+def _writable(folder: Path) -> bool:
+    try:
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".probe-")
+    except OSError:
+        return False
+    os.close(fd)
+    os.unlink(probe)
+    return True
+
+
+def compile_timeout() -> float:
+    """The compiler's time limit [s]: ``$OCP_COMPILE_TIMEOUT`` if set (a number > 0), else 300."""
+    text = os.environ.get(COMPILE_TIMEOUT_ENV, "").strip()
+    if not text:
+        return DEFAULT_COMPILE_TIMEOUT
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value > 0 or value == float("inf"):
+        raise ValueError(f"{COMPILE_TIMEOUT_ENV} must be a number of seconds > 0, got {text!r}")
+    return value
 
 
 # ---------------------------------------------------------------------------- compiler
@@ -166,6 +256,46 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
+def _write_private(path: Path, data: bytes, mode: int = 0o600) -> None:
+    """Write ``data`` to ``path`` atomically, through a temporary file created exclusively with ``mode``."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), mode)
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def _open_trusted(path: Path, limit: int):
+    """(fd, size) of ``path`` opened read-only without following a link, or None if it is missing.
+
+    Raises _Refused for a file that is not a regular file, is untrusted or is larger than ``limit`` bytes.
+    """
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC | getattr(os, "O_NONBLOCK", 0))
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        raise _Refused(f"{path.name} cannot be opened ({exc.strerror or exc})") from None
+    st = os.fstat(fd)
+    reason = None if stat.S_ISREG(st.st_mode) else f"{path.name} is not a regular file"
+    reason = reason or untrusted(st, path.name)
+    if reason is None and st.st_size > limit:
+        reason = f"{path.name} is larger than {limit} bytes"
+    if reason is not None:
+        os.close(fd)
+        raise _Refused(reason)
+    return fd, st.st_size
+
+
+class _Refused(Exception):
+    """An entry's file that must not be used (the message says why)."""
+
+
 class Entry:
     """The three files of one cache entry."""
 
@@ -175,39 +305,107 @@ class Entry:
         self.library = folder / f"{_PREFIX}{key}.so"
         self.sidecar = folder / f"{_PREFIX}{key}.json"
 
-    def verified(self) -> bool:
-        """True if the library exists and its SHA-256 matches the sidecar of this key."""
+    def _sidecar_digest(self) -> str | None:
+        opened = _open_trusted(self.sidecar, MAX_SIDECAR_BYTES)
+        if opened is None:
+            return None
+        with os.fdopen(opened[0], "rb") as fh:
+            text = fh.read(MAX_SIDECAR_BYTES + 1)
         try:
-            meta = json.loads(self.sidecar.read_text())
-            ok = (isinstance(meta, dict) and meta.get("format") == FORMAT and meta.get("key") == self.key
-                  and meta.get("library_sha256") == sha256_file(self.library))
-        except (OSError, ValueError):
-            return False
-        return bool(ok)
+            meta = json.loads(text)
+        except (ValueError, RecursionError):
+            return None
+        if not (isinstance(meta, dict) and meta.get("format") == FORMAT and meta.get("key") == self.key):
+            return None
+        digest = meta.get("library_sha256")
+        return digest if isinstance(digest, str) else None
 
-    def build(self, source: str, argv: list[str], flags: tuple[str, ...], meta: dict) -> float:
+    def verified_copy(self, into: Path) -> Path | None:
+        """A private copy (in folder ``into``) of the library whose SHA-256 matches the sidecar, or None.
+
+        The library is opened once without following links, checked (a regular file
+        of this user, not writable by group or others), copied into a file created
+        exclusively (mode 0700), and the hash is taken of that copy: what is loaded
+        is what was verified. An untrusted file warns and gives None (rebuilt).
+        """
+        try:
+            digest = self._sidecar_digest()
+            opened = None if digest is None else _open_trusted(self.library, MAX_LIBRARY_BYTES)
+        except _Refused as exc:
+            _warn(f"refusing the code generation cache entry {self.folder / self.library.stem}.*: {exc}; "
+                  "it is rebuilt instead of loaded")
+            return None
+        if opened is None:
+            return None
+        copy = into / f"{_PREFIX}{self.key}-{secrets.token_hex(8)}.so"
+        with os.fdopen(opened[0], "rb") as src:
+            out = os.open(copy, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC, 0o700)
+            with os.fdopen(out, "wb") as dst:
+                shutil.copyfileobj(src, dst, 1 << 20)
+        if sha256_file(copy) != digest:
+            copy.unlink()
+            return None
+        return copy
+
+    def verified(self) -> bool:
+        """True if the library is trusted and its SHA-256 matches the sidecar of this key."""
+        copy = self.verified_copy(private_dir())
+        if copy is None:
+            return False
+        copy.unlink()
+        return True
+
+    def build(self, source: str, argv: list[str], flags: tuple[str, ...], meta: dict,
+              timeout: float | None = None) -> float:
         """Write the source, compile it to a temporary file, move it into place.
 
         Returns the compile time [s]. The compiler runs in the cache folder on
         relative file names, so the library's bytes do not depend on where the
-        folder is or which process built it.
+        folder is or which process built it. It is stopped after ``timeout``
+        seconds (default :func:`compile_timeout`), raising :class:`CompileTimeout`.
+        Raises OSError if the entry's files cannot be written (e.g. one is a folder).
         """
-        write_bytes(self.source, source.encode())
-        with atomic_path(self.library) as tmp:
-            cmd = [*argv, *flags, self.source.name, "-o", tmp.name, "-lm"]
-            t0 = time.perf_counter()
-            try:
-                run = subprocess.run(cmd, cwd=self.folder, capture_output=True, text=True)
-            except OSError as exc:
-                raise CompileError(f"could not run the C compiler {argv[0]!r}: {exc}") from None
-            elapsed = time.perf_counter() - t0
-            if run.returncode != 0 or not tmp.exists() or tmp.stat().st_size == 0:
+        timeout = compile_timeout() if timeout is None else timeout
+        _write_private(self.source, source.encode())
+        fd, tmp = tempfile.mkstemp(dir=self.folder, prefix=f".{self.library.name}.", suffix=".tmp.so")
+        os.close(fd)
+        try:
+            cmd = [*argv, *flags, self.source.name, "-o", Path(tmp).name, "-lm"]
+            elapsed, run = _run_compiler(cmd, self.folder, timeout)
+            if run.returncode != 0 or os.path.getsize(tmp) == 0:
                 tail = "\n".join((run.stderr or run.stdout).strip().splitlines()[-20:])
                 raise CompileError(f"compiling the generated C failed (exit code {run.returncode}).\n"
                                    f"command (in {self.folder}): {shlex.join(cmd)}\n{tail}\n"
                                    "Check the compiler and flags, or pass codegen=False.")
-            digest = sha256_file(tmp)
+            os.chmod(tmp, 0o700)
+            digest = sha256_file(Path(tmp))
+            os.replace(tmp, self.library)
+        except BaseException:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+            raise
         record = dict(meta, format=FORMAT, key=self.key, library_sha256=digest,
                       command=shlex.join(cmd), time_compile=elapsed)
-        write_bytes(self.sidecar, (json.dumps(record, indent=1) + "\n").encode())
+        _write_private(self.sidecar, (json.dumps(record, indent=1) + "\n").encode())
         return elapsed
+
+
+def _run_compiler(cmd: list[str], cwd: Path, timeout: float) -> tuple[float, subprocess.CompletedProcess]:
+    """(seconds, the finished process) of ``cmd``; its whole process group is killed after ``timeout`` s."""
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                start_new_session=True)
+    except OSError as exc:
+        raise CompileError(f"could not run the C compiler {cmd[0]!r}: {exc}") from None
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        if isinstance(exc, subprocess.TimeoutExpired):
+            raise CompileTimeout(f"the C compiler {cmd[0]!r} ran longer than its time limit of {timeout:g} s "
+                                 f"and was stopped (set {COMPILE_TIMEOUT_ENV} to change the limit)") from None
+        raise
+    return time.perf_counter() - t0, subprocess.CompletedProcess(cmd, proc.returncode, out, err)

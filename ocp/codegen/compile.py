@@ -57,7 +57,7 @@ class CompileInfo:
 
     compiled : True if the functions run as compiled C, False if this is the
         virtual-machine fallback (see ``reason``).
-    library : path of the loaded shared library, or None.
+    library : path of the shared library in the cache (what is loaded is a verified private copy of it), or None.
     key : cache key (32 hex digits), or None.
     compiler : argv of the C compiler, or None.
     flags : the compiler flags used (optimisation flags, then ``-fPIC -shared``).
@@ -198,10 +198,15 @@ def compile_problem(problem: KeyframeProblem, *, compiler=None, flags=None, cach
                                               time_generate=time_generate),
                          ". For a cloth, use linear_solver='ldl' or 'qr', which can be generated.")
 
-    folder, persistent = cache.usable_dir(cache_dir)
+    folder = cache.usable_dir(cache_dir)
     key = cache.make_key(source, cache.compiler_identity(tuple(argv)), flags, cache.cpu_identity())
-    loaded = _lookup_or_build(cache.Entry(folder, key), source, argv, flags, repr(problem))
-    info = _info(loaded, argv, flags, persistent, source, time_generate)
+    try:
+        loaded = _lookup_or_build(folder, key, source, argv, flags, repr(problem))
+    except cache.CompileTimeout as exc:
+        return _fallback(problem, CompileInfo(compiled=False, flags=flags, reason=str(exc),
+                                              time_generate=time_generate),
+                         ". Raise the limit, or pass codegen=False to skip compiling.")
+    info = _info(loaded, argv, flags, source, time_generate)
     return problem.with_functions(ProblemFunctions(**loaded.functions, compile_info=info))
 
 
@@ -218,30 +223,48 @@ class _Loaded(NamedTuple):
     entry: cache.Entry
     functions: dict[str, ca.Function]  # ProblemFunctions.NAMES -> casadi.external
     cache_hit: bool
+    persistent: bool  # the entry is in the cache folder (not a private temporary one)
     time_compile: float  # [s], 0 on a hit
     time_load: float  # [s]
 
 
-def _lookup_or_build(entry: cache.Entry, source: str, argv: list[str], flags: tuple[str, ...],
+def _lookup_or_build(folder: cache.CacheDir, key: str, source: str, argv: list[str], flags: tuple[str, ...],
                      description: str) -> _Loaded:
-    """Load the verified library of ``entry``; if there is none, compile it first.
+    """Load the verified library of entry ``key``; if there is none, compile it first.
 
-    Raises :class:`CompileError` if the compiler fails, or if the library it
-    built keeps failing verification (another process replacing it).
+    A folder that is read-only, or an entry whose files cannot be written (one is
+    a folder, say), makes the build go to the private temporary folder, with a
+    warning. Raises :class:`CompileError` if the compiler fails (CompileTimeout
+    if it runs out of time), or if the library it built keeps failing verification
+    (another process replacing it).
     """
     t0 = time.perf_counter()
+    entry = cache.Entry(folder.path, key)
     functions = _load(entry)
     if functions is not None:
-        return _Loaded(entry, functions, True, 0.0, time.perf_counter() - t0)
+        return _Loaded(entry, functions, True, folder.persistent, 0.0, time.perf_counter() - t0)
     meta = {"compiler": argv, "flags": list(flags), "casadi": ca.__version__,
             "cpu": cache.cpu_identity().splitlines()[:3], "problem": description,
             "source_bytes": len(source.encode())}
-    time_compile = entry.build(source, argv, flags, meta)
+    persistent = folder.persistent
+    if not folder.writable:
+        warnings.warn(f"the code generation cache folder {str(folder.path)!r} is read-only; its entries are "
+                      "used, but this new one is compiled into a temporary folder for this process only",
+                      CodegenWarning, stacklevel=4)
+        entry, persistent = cache.Entry(cache.private_dir(), key), False
+    try:
+        time_compile = entry.build(source, argv, flags, meta)
+    except OSError as exc:
+        warnings.warn(f"the code generation cache entry {entry.folder / entry.library.stem}.* cannot be "
+                      f"written ({exc.strerror or exc}); compiling into a temporary folder for this process only",
+                      CodegenWarning, stacklevel=4)
+        entry, persistent = cache.Entry(cache.private_dir(), key), False
+        time_compile = entry.build(source, argv, flags, meta)
     t1 = time.perf_counter()
     for attempt in range(1, _LOAD_ATTEMPTS + 1):
         functions = _load(entry)
         if functions is not None:
-            return _Loaded(entry, functions, False, time_compile, time.perf_counter() - t1)
+            return _Loaded(entry, functions, False, persistent, time_compile, time.perf_counter() - t1)
         if attempt < _LOAD_ATTEMPTS:
             time.sleep(_LOAD_BACKOFF * attempt)
     raise CompileError(f"the library {entry.library} was built but does not match its sidecar "
@@ -250,18 +273,23 @@ def _lookup_or_build(entry: cache.Entry, source: str, argv: list[str], flags: tu
 
 
 def _load(entry: cache.Entry) -> dict[str, ca.Function] | None:
-    """The verified library's functions by name, or None if it is missing, stale or corrupt."""
-    if not entry.verified():
+    """The verified library's functions by name, or None if it is missing, stale, corrupt or untrusted.
+
+    What is loaded is a private copy whose hash was checked (:meth:`cache.Entry.verified_copy`),
+    never the cache file itself, so the file cannot be swapped between the check and the load.
+    """
+    copy = entry.verified_copy(cache.private_dir())
+    if copy is None:
         return None
     try:
-        return {name: ca.external(name, str(entry.library)) for name in ProblemFunctions.NAMES}
+        return {name: ca.external(name, str(copy)) for name in ProblemFunctions.NAMES}
     except RuntimeError:
         return None
 
 
-def _info(loaded: _Loaded, argv: list[str], flags: tuple[str, ...], persistent: bool, source: str,
+def _info(loaded: _Loaded, argv: list[str], flags: tuple[str, ...], source: str,
           time_generate: float) -> CompileInfo:
     return CompileInfo(compiled=True, library=loaded.entry.library, key=loaded.entry.key, compiler=tuple(argv),
-                       flags=flags, cache_hit=loaded.cache_hit, persistent=persistent,
+                       flags=flags, cache_hit=loaded.cache_hit, persistent=loaded.persistent,
                        source_bytes=len(source.encode()), time_generate=time_generate,
                        time_compile=loaded.time_compile, time_load=loaded.time_load)
