@@ -32,6 +32,7 @@ import hashlib
 import json
 import math
 import numbers
+import os
 import struct
 import zipfile
 import zlib
@@ -42,7 +43,8 @@ from numpy.lib import format as npy_format
 
 from .solution import Status
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "MAX_DEPTH", "MAX_MEMBERS", "MAX_RESULT_BYTES", "read_result_file",
+__all__ = ["FORMAT", "FORMAT_VERSION", "MAX_DEPTH", "MAX_MEMBERS", "MAX_RESULT_BYTES", "MAX_RESULT_BYTES_ENV",
+           "max_result_bytes", "read_result_file",
            "result_checksum"]
 
 FORMAT = "keyframe-ocp-result"
@@ -50,8 +52,10 @@ FORMAT = "keyframe-ocp-result"
 FORMAT_VERSION = 2
 ARRAYS = ("u", "x", "v", "keyframe_errors", "history", "history_time", "faces")
 _FLOAT_ARRAYS = ARRAYS[:-1]
-#: Uncompressed bytes of all members together that a result file may hold (2 GiB).
+#: Uncompressed bytes of all members together that a result file may hold (2 GiB), unless
+#: ``$OCP_MAX_RESULT_BYTES`` says otherwise.
 MAX_RESULT_BYTES = 2 << 30
+MAX_RESULT_BYTES_ENV = "OCP_MAX_RESULT_BYTES"
 MAX_MEMBERS = len(ARRAYS) + 1
 #: Nesting levels the JSON metadata may have.
 MAX_DEPTH = 64
@@ -117,11 +121,21 @@ def _read_members(path: Path) -> dict[str, np.ndarray]:
                          or not n.endswith(".npy"))
         if unknown or len(set(names)) != len(names):
             raise _Damaged(f"not a keyframe result file (unexpected members {unknown or names})")
-        total = sum(i.file_size for i in infos)
-        if total > MAX_RESULT_BYTES:
+        total, limit = sum(i.file_size for i in infos), max_result_bytes()
+        if total > limit:
             raise _Damaged(f"the file would unpack to {total} bytes, more than a result may hold "
-                           f"({MAX_RESULT_BYTES} bytes); refused (a zip bomb or not a result)")
+                           f"({limit} bytes, ${MAX_RESULT_BYTES_ENV}); refused (a zip bomb or not a result)")
         return {i.filename.removesuffix(".npy"): _read_array(zf, i) for i in infos}
+
+
+def max_result_bytes() -> int:
+    """The size limit of a result file, uncompressed [bytes]: ``$OCP_MAX_RESULT_BYTES`` or 2 GiB."""
+    text = os.environ.get(MAX_RESULT_BYTES_ENV, "").strip()
+    if not text:
+        return MAX_RESULT_BYTES
+    if not text.isdigit() or int(text) < 1:
+        raise ValueError(f"{MAX_RESULT_BYTES_ENV} must be a whole number of bytes > 0, got {text!r}")
+    return int(text)
 
 
 def _read_array(zf: zipfile.ZipFile, info: zipfile.ZipInfo) -> np.ndarray:

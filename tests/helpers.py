@@ -14,12 +14,18 @@ path_flock : a flock steered through two centre-of-mass keyframes.
 cloth : a 3×3 cloth pulled sideways (either integrator).
 log_spring : one particle whose force is NaN beyond x = −1 (NaN inside a line search).
 slow_flock : a nonconvex problem that takes many seconds (time limits, determinism).
+planted_library : a shared library that writes a marker file if it is ever loaded (security tests).
 """
 
 from __future__ import annotations
 
+import shutil
+import subprocess
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
+import pytest
 
 import models
 import ocp
@@ -195,3 +201,24 @@ def slow_flock():
     square = np.array([[3.0, 3.0], [6.0, 3.0], [6.0, 6.0], [3.0, 6.0]])
     return ocp.KeyframeProblem(flock, x0, v0, 80, 0.1, [ocp.CenterOfMassKeyframe(40, [2.0, 4.0]),
                                                         ocp.ShapeKeyframe(80, square, fill=0.5)])
+
+
+_PLANTED_C = """
+#include <stdio.h>
+__attribute__((constructor)) static void planted(void) {
+    FILE *f = fopen("%s", "w"); if (f) { fputs("pwned", f); fclose(f); }
+}
+"""
+
+
+def planted_library(folder: Path):
+    """(library, marker): a real shared library in ``folder`` whose constructor writes the file
+    ``marker``. Security tests plant it where a file could make the program load it; the marker
+    must never appear. Skips the test if there is no C compiler."""
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no C compiler to build the planted library")
+    marker = folder / "marker"
+    (folder / "planted.c").write_text(_PLANTED_C % marker)
+    subprocess.run([cc, "-shared", "-fPIC", "planted.c", "-o", "planted.so"], cwd=folder, check=True)
+    return folder / "planted.so", marker

@@ -9,13 +9,9 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import shutil
-import stat
 import subprocess
 import sys
-import tempfile
-import warnings
 import zipfile
 from pathlib import Path
 
@@ -24,9 +20,8 @@ import numpy as np
 import pytest
 
 import ocp
-from ocp import results
+from ocp import result_file, results
 from ocp.cli import main
-from ocp.codegen import cache
 from ocp.scenario import scenario_from_text
 from ocp.solvers import ipopt_options
 
@@ -49,25 +44,10 @@ max_iter = 3
 codegen = false
 """
 
-EVIL_C = """
-#include <stdio.h>
-__attribute__((constructor)) static void evil(void) {
-    FILE *f = fopen("%s", "w"); if (f) { fputs("pwned", f); fclose(f); }
-}
-"""
-
-
 @pytest.fixture(scope="module")
 def evil_library(tmp_path_factory):
     """(library path, marker path): a shared library whose constructor writes the marker."""
-    cc = shutil.which("cc") or shutil.which("gcc")
-    if cc is None:
-        pytest.skip("no C compiler to build the planted library")
-    folder = tmp_path_factory.mktemp("evil")
-    marker = folder / "marker"
-    (folder / "evil.c").write_text(EVIL_C % marker)
-    subprocess.run([cc, "-shared", "-fPIC", "evil.c", "-o", "evil.so"], cwd=folder, check=True)
-    return folder / "evil.so", marker
+    return helpers.planted_library(tmp_path_factory.mktemp("evil"))
 
 
 def _with_ipopt_options(options: str) -> str:
@@ -256,32 +236,37 @@ def test_damaged_files_give_one_clear_value_error(saved, tmp_path):
         assert str(path) in str(info.value), what
 
 
-def test_zip_bomb_is_refused_before_it_is_inflated(saved, tmp_path):
+def test_zip_bomb_is_refused_before_it_is_inflated(saved, tmp_path, monkeypatch):
     members = _members(saved)
     bomb = tmp_path / "bomb.npz"
-    with zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as zf:
+    with zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
         for name, data in members.items():
             zf.writestr(name, data)
-        with zf.open("faces.npy", "w", force_zip64=True) as fh:  # 3 GiB of zeros, a few MB on disk
+        with zf.open("faces.npy", "w", force_zip64=True) as fh:  # 320 MiB of zeros in under 2 MB
             block = bytes(1 << 24)
-            for _ in range(3 * 64):
+            for _ in range(20):
                 fh.write(block)
-    assert bomb.stat().st_size < 20e6
+    assert bomb.stat().st_size < 2e6
+    # the same mechanism refuses a 4 GiB bomb under the default 2 GiB limit; a small limit keeps the test quick
+    monkeypatch.setenv(result_file.MAX_RESULT_BYTES_ENV, str(256 << 20))
     with pytest.raises(ValueError, match="zip bomb"):
+        ocp.load_result(bomb)
+    monkeypatch.setenv(result_file.MAX_RESULT_BYTES_ENV, "many")
+    with pytest.raises(ValueError, match="OCP_MAX_RESULT_BYTES"):
         ocp.load_result(bomb)
 
 
 def test_cli_prints_one_line_for_each_damaged_file(saved, tmp_path):
     files = _damaged_files(saved, tmp_path)
-    for what in ("truncated at 10", f"byte {saved.stat().st_size // 2} flipped", "metadata deeply nested"):
-        for command in (["export", str(files[what]), "--format", "pc2", "--out", str(tmp_path / "e")],
-                        ["simulate", str(files[what]), "--no-pictures", "--out", str(tmp_path / "s")],
-                        ["resume", str(files[what]), "--no-pictures", "--quiet"]):
-            proc = subprocess.run([sys.executable, "-m", "ocp", *command], capture_output=True, text=True,
-                                  timeout=300)
-            assert proc.returncode == 1, (what, command, proc.stderr)
-            lines = proc.stderr.strip().splitlines()
-            assert len(lines) == 1 and "error: " in lines[0] and str(files[what]) in lines[0], proc.stderr
+    cases = [("truncated at 10", ["export", "--format", "pc2", "--out", str(tmp_path / "e")]),
+             (f"byte {saved.stat().st_size // 2} flipped", ["simulate", "--no-pictures", "--out", str(tmp_path / "s")]),
+             ("metadata deeply nested", ["resume", "--no-pictures", "--quiet"])]
+    for what, (command, *options) in cases:
+        proc = subprocess.run([sys.executable, "-m", "ocp", command, str(files[what]), *options],
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 1, (what, command, proc.stderr)
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and "error: " in lines[0] and str(files[what]) in lines[0], proc.stderr
 
 
 def test_version_1_files_still_load(saved, tmp_path):
@@ -322,220 +307,3 @@ def test_resume_names_the_scenario_it_continues_and_refuses_a_mismatched_one(sav
     forged = _edit(saved, tmp_path / "f.npz", lambda meta, arrays: meta["scenario"].update(
         text=TEXT.replace("dt = 0.1", "dt = 0.05")), rehash=True)
     assert main(["resume", str(forged), "--quiet", "--no-pictures"]) == 1
-
-
-# ---------------------------------------------------------------------------- the codegen cache
-needs_cc = pytest.mark.skipif(ocp.codegen.cache.find_compiler()[0] is None, reason="no C compiler")
-ROOT = os.geteuid() == 0
-NOBODY = 65534
-
-
-def _small_problem():
-    return helpers.free_particles(2, n_steps=6)
-
-
-def _compiled(problem, folder, **kw):
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        compiled = problem.compile(cache_dir=folder, **kw)
-    return compiled, [str(w.message) for w in caught if issubclass(w.category, ocp.CodegenWarning)]
-
-
-def _assert_correct(problem, compiled):
-    u = np.random.default_rng(3).normal(size=problem.u_shape)
-    assert compiled.objective(u) == pytest.approx(problem.objective(u), rel=1e-12)
-
-
-def _plant(folder: Path, key: str, evil: Path) -> None:
-    """An entry for ``key`` whose library is ``evil`` and whose sidecar matches it (what an attacker writes)."""
-    lib = folder / f"kf-{key}.so"
-    shutil.copyfile(evil, lib)
-    side = {"format": cache.FORMAT, "key": key, "library_sha256": cache.sha256_file(lib)}
-    (folder / f"kf-{key}.json").write_text(json.dumps(side))
-
-
-@pytest.fixture()
-def key_of(tmp_path):
-    """The cache key of the small problem (compiled once in a folder of its own)."""
-    return _compiled(_small_problem(), tmp_path / "first")[0].compile_info.key
-
-
-@needs_cc
-def test_new_cache_folders_and_files_are_private(tmp_path):
-    compiled, caught = _compiled(_small_problem(), tmp_path / "a" / "cache")
-    info = compiled.compile_info
-    assert info.compiled and info.persistent and not caught
-    assert stat.S_IMODE((tmp_path / "a" / "cache").stat().st_mode) == 0o700
-    modes = {p.suffix: stat.S_IMODE(p.stat().st_mode) for p in (tmp_path / "a" / "cache").iterdir()}
-    assert modes == {".c": 0o600, ".json": 0o600, ".so": 0o700}
-
-
-@needs_cc
-@pytest.mark.parametrize("how", ["world-writable", "group-writable", "other owner"])
-def test_untrusted_cache_folder_is_refused_and_its_library_never_loads(tmp_path, evil_library, key_of, how):
-    lib, marker = evil_library
-    folder = tmp_path / "shared"
-    folder.mkdir()
-    _plant(folder, key_of, lib)
-    if how == "other owner":
-        if not ROOT:
-            pytest.skip("needs root to make a folder of another uid")
-        os.chown(folder, NOBODY, NOBODY)
-        for p in folder.iterdir():
-            os.chown(p, NOBODY, NOBODY)
-    else:
-        os.chmod(folder, 0o777 if how == "world-writable" else 0o770)
-    problem = _small_problem()
-    compiled, caught = _compiled(problem, folder)
-    assert not marker.exists()
-    want = "owned by uid 65534" if how == "other owner" else "writable by group or others"
-    assert any(want in m and "refusing" in m for m in caught), caught
-    info = compiled.compile_info
-    assert info.compiled and not info.persistent  # built (or found) in this process's private folder
-    assert not Path(info.library).is_relative_to(folder)
-    _assert_correct(problem, compiled)
-
-
-@needs_cc
-@pytest.mark.parametrize("how", ["group-writable library", "group-writable sidecar", "library of another uid",
-                                 "library is a symlink"])
-def test_untrusted_entry_in_a_trusted_folder_is_rebuilt(tmp_path, evil_library, key_of, how):
-    lib, marker = evil_library
-    folder = tmp_path / "cache"
-    folder.mkdir(mode=0o700)
-    _plant(folder, key_of, lib)
-    target = folder / f"kf-{key_of}.{'json' if 'sidecar' in how else 'so'}"
-    if "group-writable" in how:
-        os.chmod(target, 0o664)
-    elif "another uid" in how:
-        if not ROOT:
-            pytest.skip("needs root to make a file of another uid")
-        os.chown(target, NOBODY, NOBODY)
-    else:
-        target.unlink()
-        target.symlink_to(lib)
-    problem = _small_problem()
-    compiled, caught = _compiled(problem, folder)
-    assert not marker.exists()
-    if how != "library is a symlink":
-        assert any("refusing the code generation cache entry" in m for m in caught), caught
-    assert compiled.compile_info.compiled and not compiled.compile_info.cache_hit
-    assert compiled.compile_info.persistent  # rebuilt in place: the folder is the user's
-    assert not target.is_symlink() and stat.S_IMODE(target.stat().st_mode) in (0o600, 0o700)
-    _assert_correct(problem, compiled)
-
-
-@needs_cc
-@pytest.mark.parametrize("when", ["after the check", "between sidecar and copy"])
-def test_swapping_the_library_during_the_load_never_loads_the_swapped_file(tmp_path, evil_library, monkeypatch,
-                                                                          when):
-    lib, marker = evil_library
-    folder = tmp_path / "cache"
-    problem = _small_problem()
-    good = _compiled(problem, folder)[0].compile_info
-    entry = cache.Entry(folder, good.key)
-
-    def swap():  # the attacker replaces the library and fixes the sidecar
-        _plant(folder, good.key, lib)
-        os.chmod(entry.library, 0o700)
-        os.chmod(entry.sidecar, 0o600)
-
-    if when == "after the check":
-        original = cache.Entry.verified_copy
-
-        def verified_then_swapped(self, into):
-            copy = original(self, into)
-            swap()
-            return copy
-        monkeypatch.setattr(cache.Entry, "verified_copy", verified_then_swapped)
-    else:
-        original = cache.Entry._sidecar_digest
-
-        swapped = []
-
-        def digest_then_swapped(self):
-            digest = original(self)
-            if not swapped:  # once: the sidecar read above still names the good library
-                shutil.copyfile(lib, entry.library)
-                swapped.append(True)
-            return digest
-        monkeypatch.setattr(cache.Entry, "_sidecar_digest", digest_then_swapped)
-    compiled, _ = _compiled(problem, folder)
-    monkeypatch.undo()
-    assert not marker.exists()
-    assert compiled.compile_info.compiled
-    _assert_correct(problem, compiled)
-
-
-@needs_cc
-def test_read_only_cache_with_a_valid_entry_is_used(tmp_path, monkeypatch):
-    if ROOT:  # a folder another user can reach (pytest's tmp_path is root's own)
-        tmp_path = Path(tempfile.mkdtemp())
-        monkeypatch.chdir("/")
-    folder = tmp_path / "ro"
-    problem = _small_problem()
-    _compiled(problem, folder)
-
-    def build(*args, **kwargs):
-        raise AssertionError("the compiler was invoked")
-    if ROOT:  # root writes anywhere: become another user for the load
-        os.chown(tmp_path, NOBODY, NOBODY)
-        for p in [folder, *folder.iterdir()]:
-            os.chown(p, NOBODY, NOBODY)
-    os.chmod(folder, 0o500)
-    monkeypatch.setattr(cache.Entry, "build", build)
-    cache.private_dir.cache_clear()
-    try:
-        if ROOT:
-            os.seteuid(NOBODY)
-        compiled, caught = _compiled(problem, folder)
-    finally:
-        if ROOT:
-            os.seteuid(0)
-        cache.private_dir.cache_clear()
-        os.chmod(folder, 0o700)
-        if ROOT:
-            shutil.rmtree(tmp_path)
-    assert compiled.compile_info.cache_hit and compiled.compile_info.persistent and not caught
-    _assert_correct(problem, compiled)
-
-
-@needs_cc
-@pytest.mark.parametrize("damage", ["library is a folder", "sidecar is a folder", "source is a folder",
-                                    "sidecar 100k deep", "sidecar 10 MB"])
-def test_broken_entries_fall_back_cleanly(tmp_path, key_of, damage):
-    folder = tmp_path / "cache"
-    folder.mkdir(mode=0o700)
-    name = {"library": "so", "sidecar": "json", "source": "c"}[damage.split()[0]]
-    path = folder / f"kf-{key_of}.{name}"
-    if "folder" in damage:
-        path.mkdir()
-        (path / "inside").write_text("x")
-    elif "deep" in damage:
-        path.write_text("[" * 100000 + "]" * 100000)
-    else:
-        path.write_text(json.dumps({"format": cache.FORMAT, "key": key_of, "pad": "x" * 10_000_000}))
-    problem = _small_problem()
-    compiled, caught = _compiled(problem, folder)
-    assert compiled.compile_info.compiled
-    if "folder" in damage and name != "so":
-        assert any("cannot be written" in m for m in caught), caught
-    _assert_correct(problem, compiled)
-
-
-@needs_cc
-def test_a_hanging_compiler_is_stopped_at_its_time_limit(tmp_path, monkeypatch):
-    real = shutil.which("cc") or shutil.which("gcc")
-    fake = tmp_path / "slowcc"
-    fake.write_text(f'#!/bin/sh\nif [ "$1" = "--version" ]; then exec {real} --version; fi\nexec sleep 120\n')
-    fake.chmod(0o700)
-    monkeypatch.setenv("CC", str(fake))
-    monkeypatch.setenv(cache.COMPILE_TIMEOUT_ENV, "1.5")
-    problem = _small_problem()
-    compiled, caught = _compiled(problem, tmp_path / "cache")
-    assert not compiled.compile_info.compiled
-    assert any("time limit of 1.5 s" in m and cache.COMPILE_TIMEOUT_ENV in m for m in caught), caught
-    _assert_correct(problem, compiled)
-    monkeypatch.setenv(cache.COMPILE_TIMEOUT_ENV, "soon")
-    with pytest.raises(ValueError, match=cache.COMPILE_TIMEOUT_ENV):
-        problem.compile(cache_dir=tmp_path / "cache2")

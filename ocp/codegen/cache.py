@@ -162,20 +162,17 @@ def _writable(folder: Path) -> bool:
     except OSError:
         return False
     os.close(fd)
-    os.unlink(probe)
-    return True
+    return os.unlink(probe) is None
 
 
 def compile_timeout() -> float:
     """The compiler's time limit [s]: ``$OCP_COMPILE_TIMEOUT`` if set (a number > 0), else 300."""
-    text = os.environ.get(COMPILE_TIMEOUT_ENV, "").strip()
-    if not text:
-        return DEFAULT_COMPILE_TIMEOUT
+    text = os.environ.get(COMPILE_TIMEOUT_ENV, "").strip() or str(DEFAULT_COMPILE_TIMEOUT)
     try:
         value = float(text)
     except ValueError:
         value = float("nan")
-    if not value > 0 or value == float("inf"):
+    if not 0 < value < float("inf"):
         raise ValueError(f"{COMPILE_TIMEOUT_ENV} must be a number of seconds > 0, got {text!r}")
     return value
 
