@@ -241,3 +241,24 @@ def test_a_hanging_compiler_is_stopped_at_its_time_limit(tmp_path, monkeypatch):
     monkeypatch.setenv(cache.COMPILE_TIMEOUT_ENV, "soon")
     with pytest.raises(ValueError, match=cache.COMPILE_TIMEOUT_ENV):
         problem.compile(cache_dir=tmp_path / "cache2")
+
+
+@needs_cc
+def test_a_compiler_writing_garbage_is_named(tmp_path, monkeypatch):
+    fake = tmp_path / "garbagecc"
+    real = shutil.which("cc") or shutil.which("gcc")
+    # answers --version like a compiler, then writes text where the library should be
+    fake.write_text(f'#!/bin/sh\nif [ "$1" = "--version" ]; then exec {real} --version; fi\n'
+                    'while [ "$1" != "-o" ]; do shift; done; echo "not a library" > "$2"\n')
+    fake.chmod(0o700)
+    monkeypatch.setenv("CC", str(fake))
+    with pytest.raises(ocp.codegen.CompileError, match="not a loadable library"):
+        _small_problem().compile(cache_dir=tmp_path / "cache")
+
+
+@needs_cc
+def test_missing_parent_folders_are_created_private(tmp_path):
+    compiled, _ = _compiled(_small_problem(), tmp_path / "p" / "q" / "cache")
+    assert compiled.compile_info.persistent
+    for folder in (tmp_path / "p", tmp_path / "p" / "q", tmp_path / "p" / "q" / "cache"):
+        assert stat.S_IMODE(folder.stat().st_mode) == 0o700

@@ -140,7 +140,9 @@ def usable_dir(folder: Path | None) -> CacheDir:
     """
     folder = default_cache_dir() if folder is None else Path(folder).expanduser()
     try:
-        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+        for missing in reversed([p for p in (folder, *folder.parents) if not p.exists()]):
+            missing.mkdir(mode=0o700, exist_ok=True)  # every folder created here is private
+            os.chmod(missing, 0o700)
         st = os.stat(folder)
     except OSError as exc:
         _warn(f"the code generation cache folder {str(folder)!r} is not usable ({exc.strerror or exc}); "
@@ -301,6 +303,7 @@ class Entry:
         self.source = folder / f"{_PREFIX}{key}.c"
         self.library = folder / f"{_PREFIX}{key}.so"
         self.sidecar = folder / f"{_PREFIX}{key}.json"
+        self.load_error: str | None = None  # why a verified library failed to load, if it did
 
     def _sidecar_digest(self) -> str | None:
         opened = _open_trusted(self.sidecar, MAX_SIDECAR_BYTES)

@@ -267,6 +267,9 @@ def _lookup_or_build(folder: cache.CacheDir, key: str, source: str, argv: list[s
             return _Loaded(entry, functions, False, persistent, time_compile, time.perf_counter() - t1)
         if attempt < _LOAD_ATTEMPTS:
             time.sleep(_LOAD_BACKOFF * attempt)
+    if entry.load_error:  # verified, but not a library CasADi can load
+        raise CompileError(f"the C compiler {argv[0]!r} produced {entry.library}, which is not a loadable "
+                           f"library ({entry.load_error}). Check the compiler and flags, or pass codegen=False.")
     raise CompileError(f"the library {entry.library} was built but does not match its sidecar "
                        f"{entry.sidecar.name}; another process keeps replacing it. Remove the "
                        f"files kf-{entry.key}.* from {entry.folder} and try again.")
@@ -283,7 +286,8 @@ def _load(entry: cache.Entry) -> dict[str, ca.Function] | None:
         return None
     try:
         return {name: ca.external(name, str(copy)) for name in ProblemFunctions.NAMES}
-    except RuntimeError:
+    except RuntimeError as exc:
+        entry.load_error = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
         return None
 
 
