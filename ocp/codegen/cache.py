@@ -47,11 +47,9 @@ import platform
 import secrets
 import shlex
 import shutil
-import signal
 import stat
 import subprocess
 import tempfile
-import time
 import warnings
 from pathlib import Path
 from typing import NamedTuple
@@ -59,6 +57,7 @@ from typing import NamedTuple
 import casadi as ca
 
 from ..errors import CodegenWarning, CompileError
+from .compiler import COMPILE_TIMEOUT_ENV, DEFAULT_COMPILE_TIMEOUT, CompileTimeout, compile_timeout, run_compiler
 
 __all__ = ["CACHE_ENV", "COMPILE_TIMEOUT_ENV", "DEFAULT_COMPILE_TIMEOUT", "FORMAT", "CacheDir", "CompileTimeout",
            "Entry", "compile_timeout", "compiler_identity", "cpu_identity", "default_cache_dir", "find_compiler",
@@ -67,16 +66,9 @@ __all__ = ["CACHE_ENV", "COMPILE_TIMEOUT_ENV", "DEFAULT_COMPILE_TIMEOUT", "FORMA
 CACHE_ENV = "OCP_CACHE_DIR"
 FORMAT = 1  # bump when the layout or the sidecar changes
 _PREFIX = "kf-"
-#: Environment variable with the compiler's time limit [s].
-COMPILE_TIMEOUT_ENV = "OCP_COMPILE_TIMEOUT"
-DEFAULT_COMPILE_TIMEOUT = 300.0
 #: Largest sidecar [bytes] and library [bytes] read from the cache.
 MAX_SIDECAR_BYTES = 1 << 16
 MAX_LIBRARY_BYTES = 1 << 30
-
-
-class CompileTimeout(CompileError):
-    """The C compiler ran past its time limit and was stopped."""
 
 
 class CacheDir(NamedTuple):
@@ -165,18 +157,6 @@ def _writable(folder: Path) -> bool:
         return False
     os.close(fd)
     return os.unlink(probe) is None
-
-
-def compile_timeout() -> float:
-    """The compiler's time limit [s]: ``$OCP_COMPILE_TIMEOUT`` if set (a number > 0), else 300."""
-    text = os.environ.get(COMPILE_TIMEOUT_ENV, "").strip() or str(DEFAULT_COMPILE_TIMEOUT)
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
-    if not 0 < value < float("inf"):
-        raise ValueError(f"{COMPILE_TIMEOUT_ENV} must be a number of seconds > 0, got {text!r}")
-    return value
 
 
 # ---------------------------------------------------------------------------- compiler
@@ -371,7 +351,7 @@ class Entry:
         os.close(fd)
         try:
             cmd = [*argv, *flags, self.source.name, "-o", Path(tmp).name, "-lm"]
-            elapsed, run = _run_compiler(cmd, self.folder, timeout)
+            elapsed, run = run_compiler(cmd, self.folder, timeout)
             if run.returncode != 0 or os.path.getsize(tmp) == 0:
                 tail = "\n".join((run.stderr or run.stdout).strip().splitlines()[-20:])
                 raise CompileError(f"compiling the generated C failed (exit code {run.returncode}).\n"
@@ -388,24 +368,3 @@ class Entry:
                       command=shlex.join(cmd), time_compile=elapsed)
         _write_private(self.sidecar, (json.dumps(record, indent=1) + "\n").encode())
         return elapsed
-
-
-def _run_compiler(cmd: list[str], cwd: Path, timeout: float) -> tuple[float, subprocess.CompletedProcess]:
-    """(seconds, the finished process) of ``cmd``; its whole process group is killed after ``timeout`` s."""
-    t0 = time.perf_counter()
-    try:
-        proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                start_new_session=True)
-    except OSError as exc:
-        raise CompileError(f"could not run the C compiler {cmd[0]!r}: {exc}") from None
-    try:
-        out, err = proc.communicate(timeout=timeout)
-    except BaseException as exc:
-        with contextlib.suppress(OSError):
-            os.killpg(proc.pid, signal.SIGKILL)
-        proc.communicate()
-        if isinstance(exc, subprocess.TimeoutExpired):
-            raise CompileTimeout(f"the C compiler {cmd[0]!r} ran longer than its time limit of {timeout:g} s "
-                                 f"and was stopped (set {COMPILE_TIMEOUT_ENV} to change the limit)") from None
-        raise
-    return time.perf_counter() - t0, subprocess.CompletedProcess(cmd, proc.returncode, out, err)
