@@ -67,7 +67,7 @@ ALLOWED_OPTIONS: dict[str, str | tuple[str, ...]] = {
     **dict.fromkeys(("honor_original_bounds", "warm_start_init_point", "check_derivatives_for_naninf",
                      "accept_every_trial_step", "jac_c_constant", "jac_d_constant", "hessian_constant",
                      "mehrotra_algorithm", "mu_allow_fast_monotone_decrease", "sb",
-                     "print_timing_statistics"), _YES_NO),
+                     "print_timing_statistics", "start_with_resto", "expect_infeasible_problem"), _YES_NO),
 }
 
 #: Options refused with a reason of their own (they load code or touch files).
