@@ -61,7 +61,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _checks
-from ._files import atomic_write
+from ._files import atomic_write, safe_name
 from .results import Result
 
 __all__ = ["FORMATS", "FramePlan", "frame_steps", "frame_positions", "plan_frames", "sample_motion", "write_pc2",
@@ -249,15 +249,16 @@ def export_result(result: Result, format: str, out, *, fps: float | None = None,
         ``steps_per_frame`` is for its pictures and is not used here).
     start_frame : scene frame of step 0 (default the scenario's, else 1).
     up : the up axis of OBJ files ("y", Blender's import default, or "z").
-    name : file stem; default the scenario name. Returns the written paths;
-    :func:`export_plan` gives the frames they hold.
+    name : file stem; default the scenario name. Either is sanitised (:func:`ocp._files.safe_name`:
+        no separators, no "..", nothing absolute), so every file lands inside ``out``.
+        Returns the written paths; :func:`export_plan` gives the frames they hold.
     """
     if format not in FORMATS:
         raise ValueError(f"unknown export format {format!r}{_checks.suggest(str(format), FORMATS)}")
     if up not in UP_AXES:
         raise ValueError(f"up must be one of {', '.join(UP_AXES)}, got {up!r}")
     plan = export_plan(result, fps=fps, steps_per_frame=steps_per_frame, start_frame=start_frame)
-    name = name or (result.scenario or {}).get("name") or "animation"
+    name = safe_name(name or (result.scenario or {}).get("name") or "animation", "animation")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if format == "npz":
