@@ -17,6 +17,7 @@ import contextlib
 import os
 import sys
 
+from ..errors import CompileError
 from .commands import EXIT_ERROR, EXIT_INTERRUPTED, EXIT_OK
 from .parser import build_parser
 from .session import warn
@@ -40,6 +41,6 @@ def main(argv=None, prog: str = "keyframe") -> int:
             devnull = os.open(os.devnull, os.O_WRONLY)
             os.dup2(devnull, sys.stdout.fileno())
         return EXIT_OK
-    except (ValueError, TypeError, FileNotFoundError, ImportError) as exc:
+    except (ValueError, TypeError, FileNotFoundError, ImportError, CompileError) as exc:
         warn(f"error: {exc}")
         return EXIT_ERROR

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._files import safe_name
 from ..export import export_plan, export_result
 from ..keyframes import CenterOfMassKeyframe, StateKeyframe
 from ..plotting import keyframe_label
@@ -72,7 +73,7 @@ def cmd_blend(args) -> int:
     source = Path(args.result)
     result = load_saved(source)
     folder = source if source.is_dir() else source.parent
-    name = (result.scenario or {}).get("name") or "animation"
+    name = safe_name((result.scenario or {}).get("name") or "animation", "animation")
     blend = Path(args.out) if args.out else folder / f"{name}.blend"
     if blend.suffix != ".blend":
         raise ValueError(f"--out must name a .blend file, got {blend}")
@@ -80,7 +81,7 @@ def cmd_blend(args) -> int:
     options = {"fps": args.fps, "start_frame": args.start_frame}
     (pc2,) = export_result(result, "pc2", blend.parent, name=blend.stem, **options)
     plan = export_plan(result, **options)
-    keyframes = _scenario_from_result(result).problem.keyframes
+    keyframes = _scenario_from_result(result, source).problem.keyframes
     job = {"mesh": {"name": name, "vertices": _xyz(result.x[0]).tolist(),
                     "faces": [] if result.faces is None else np.asarray(result.faces).tolist()},
            "pc2": pc2.name, "frame_start": plan.start_frame, "frame_end": plan.last_frame, "fps": plan.fps,
