@@ -9,10 +9,106 @@ import from ``ocp``, so they live here.
 from __future__ import annotations
 
 import difflib
+import os
+import warnings
 
 import numpy as np
 
-__all__ = ["array", "float_array", "indices", "integer", "is_int", "real", "suggest", "vector"]
+__all__ = ["SizeWarning", "array", "available_memory", "check_memory", "float_array", "format_bytes", "indices",
+           "integer", "is_int", "numeric", "real", "suggest", "vector"]
+
+#: A problem estimated to need more than this fraction of the available memory gets a SizeWarning.
+WARN_FRACTION = 0.5
+
+
+class SizeWarning(UserWarning):
+    """A problem or model is estimated to need a large share of the machine's memory."""
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to a new allocation: MemAvailable of /proc/meminfo, else
+    ``os.sysconf`` (available physical pages × page size); None if neither is known.
+
+    ``OCP_MEMORY_LIMIT`` (bytes) in the environment caps it (for tests and shared machines).
+    """
+    found = None
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    found = int(line.split()[1]) * 1024
+                    break
+    except (OSError, ValueError, IndexError):
+        found = None
+    if found is None:
+        try:
+            found = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        except (AttributeError, OSError, ValueError):
+            found = None
+    limit = os.environ.get("OCP_MEMORY_LIMIT")
+    if limit:
+        try:
+            cap = int(float(limit))
+        except ValueError:
+            cap = None
+        if cap is not None and cap > 0:
+            found = cap if found is None else min(found, cap)
+    return found
+
+
+def format_bytes(n: float) -> str:
+    """``n`` bytes as "1.2 GB" (powers of 1024)."""
+    for unit in ("B", "KB", "MB", "GB", "TB", "PB"):
+        if abs(n) < 1024 or unit == "PB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} PB"  # pragma: no cover
+
+
+def check_memory(what: str, needed: float, fix: str) -> None:
+    """Refuse (ValueError) what is estimated to need more than the available memory; warn above half of it.
+
+    what : what is being built (named in the message), e.g. "Flock(n_agents=20000)".
+    needed : the estimate [bytes].  fix : how to make it smaller.
+    """
+    available = available_memory()
+    if available is None:
+        return
+    if needed > available:
+        raise ValueError(f"{what} needs about {format_bytes(needed)} of memory and this machine has "
+                         f"{format_bytes(available)} available; {fix}")
+    if needed > WARN_FRACTION * available:
+        warnings.warn(SizeWarning(f"{what} needs about {format_bytes(needed)} of memory, more than half of the "
+                                  f"{format_bytes(available)} available; {fix}"), stacklevel=3)
+
+
+def numeric(name: str, value) -> np.ndarray:
+    """``value`` as a float64 array, refusing complex numbers, strings and bytes (TypeError).
+
+    ``np.array(value, dtype=float)`` would parse "1.5" and drop the imaginary part of 1+2j
+    with only a ComplexWarning; both are mistakes at an API boundary.
+    """
+    if isinstance(value, (str, bytes)):
+        raise TypeError(f"{name} must be numeric, got the {type(value).__name__} {value!r}; give numbers")
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a numeric array (nested sequences of equal length), "
+                        f"got {type(value).__name__}") from None
+    kind = raw.dtype.kind
+    if kind == "O":
+        flat = raw.ravel()
+        if any(isinstance(v, (str, bytes, complex, np.complexfloating)) for v in flat):
+            raise TypeError(f"{name} must hold real numbers, not strings or complex numbers")
+    elif kind in "USV":
+        raise TypeError(f"{name} must be numeric, got an array of strings; give numbers")
+    elif kind == "c":
+        raise TypeError(f"{name} must be real, got a complex array (dtype {raw.dtype}); give its real part "
+                        "explicitly (numpy.real) if that is what you mean")
+    try:
+        return np.array(raw, dtype=float)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a numeric array, got {type(value).__name__}") from None
 
 
 def is_int(value) -> bool:
@@ -50,10 +146,7 @@ def array(name: str, value, shape: tuple | None = None) -> np.ndarray:
     """A float64 copy of ``value`` with finite entries, of exactly ``shape`` if given."""
     if value is None:
         raise ValueError(f"{name} is required")
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise TypeError(f"{name} must be a numeric array, got {type(value).__name__}") from None
+    arr = numeric(name, value)
     if shape is not None and arr.shape != tuple(shape):
         raise ValueError(f"{name} must have shape {tuple(shape)}, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -65,10 +158,7 @@ def array(name: str, value, shape: tuple | None = None) -> np.ndarray:
 
 def float_array(name: str, value, shape: tuple, *, positive: bool = False) -> np.ndarray:
     """``value`` broadcast to ``shape`` as a float64 copy, finite (and > 0 everywhere if ``positive``)."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name} must be numeric, got {value!r}") from exc
+    arr = numeric(name, value)
     try:
         arr = np.broadcast_to(arr, shape).copy()
     except ValueError:

@@ -62,6 +62,10 @@ from .obstacles import Obstacle
 
 __all__ = ["Cloth", "INTEGRATORS", "SPRING_FAMILIES"]
 
+# Memory of building a cloth and its step Function per particle (~40 KB measured on a 40 × 40
+# grid with either integrator: springs, their linearisation and the CasADi graph).
+_BYTES_PER_PARTICLE = 40_000
+
 SPRING_FAMILIES = ("stretch", "shear", "bend")
 INTEGRATORS = ("symplectic_euler", "implicit_euler")
 STABILITY_SAFETY = 0.9  # max_stable_dt returns this fraction of the estimated stability limit
@@ -240,6 +244,8 @@ class Cloth:
         """
         rows = _checks.integer("rows", rows, minimum=2)
         cols = _checks.integer("cols", cols, minimum=2)
+        _checks.check_memory(f"Cloth.grid(rows={rows}, cols={cols})", rows * cols * _BYTES_PER_PARTICLE,
+                             "use fewer rows and cols")
         h = 1.0 / (cols - 1) if spacing is None else _checks.real("spacing", spacing, positive=True)
         origin = _checks.vector("origin", origin, cls.dim)
         if plane not in ("xz", "xy"):

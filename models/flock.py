@@ -48,6 +48,11 @@ from .kernels import lift_pairs, smooth_bump
 __all__ = ["Flock"]
 
 _FREQUENCY_SPREAD = (0.5, 1.5)  # ω_ik = 2π/T · U(0.5, 1.5): time-wander frequencies around 1/T
+MAX_JITTER = 1e3  # jitter is a fraction of the lattice spacing
+MAX_WANDER_MODES = 1000  # wander is a sum of this many sinusoids per agent at most
+# Memory of building a flock and its step Function: bytes per agent pair (index arrays while
+# building them ~17 B, the CasADi graph of the pair kernel ~600 B measured at 80k pairs).
+_BYTES_PER_PAIR = 1000
 _VELOCITY_NOISE = 0.05  # std of the initial velocity noise, relative to |velocity| + the floor below
 _VELOCITY_NOISE_FLOOR = 0.1  # [m/s] added to |velocity| in the noise scale, so a resting flock still moves
 
@@ -112,7 +117,9 @@ class Flock:
         for name in ("separation_strength", "alignment_strength", "cohesion_strength",
                      "wander_strength", "drag"):
             _checks.real(name, getattr(self, name), nonnegative=True)
-        _checks.integer("wander_modes", self.wander_modes, minimum=1)
+        _checks.integer("wander_modes", self.wander_modes, minimum=1, maximum=MAX_WANDER_MODES)
+        _checks.check_memory(f"Flock(n_agents={n})", _construction_bytes(n, self.wander_modes, self.dim),
+                             "use fewer agents (the pair interactions grow as n_agents²)")
         ia, ib = np.triu_indices(n, k=1)
         object.__setattr__(self, "pairs", np.stack([ia, ib], axis=1))
         rng = np.random.default_rng(self.seed)
@@ -215,6 +222,9 @@ class Flock:
         deviation 0.05 (|velocity| + 0.1 m/s).
         """
         spacing = _checks.real("spacing", spacing, positive=True)
+        jitter = _checks.real("jitter", jitter, nonnegative=True)
+        if jitter > MAX_JITTER:
+            raise ValueError(f"jitter = {jitter:g} is a fraction of the spacing; give 0 <= jitter <= {MAX_JITTER:g}")
         d, n = self.dim, self.n_agents
         rng = np.random.default_rng([self.seed, 1])
         side = int(np.ceil(n ** (1.0 / d)))
@@ -226,3 +236,9 @@ class Flock:
         vel = np.zeros(d) if velocity is None else _checks.vector("velocity", velocity, d)
         v0 = vel + _VELOCITY_NOISE * (np.linalg.norm(vel) + _VELOCITY_NOISE_FLOOR) * rng.normal(size=(n, d))
         return x0, v0
+
+
+def _construction_bytes(n: int, modes: int, dim: int) -> float:
+    """Estimated bytes of building a flock of n agents: its pair arrays and graph, and the wander tables."""
+    pairs = n * (n - 1) / 2
+    return pairs * _BYTES_PER_PAIR + n * n + 3 * modes * dim * n * 8

@@ -3,6 +3,21 @@
 The one implementation is :mod:`models._checks`; ``ocp`` may import from ``models``, never the reverse.
 """
 
-from models._checks import array, float_array, indices, integer, is_int, real, suggest, vector
+from models._checks import (
+    SizeWarning,
+    array,
+    available_memory,
+    check_memory,
+    float_array,
+    format_bytes,
+    indices,
+    integer,
+    is_int,
+    numeric,
+    real,
+    suggest,
+    vector,
+)
 
-__all__ = ["array", "float_array", "indices", "integer", "is_int", "real", "suggest", "vector"]
+__all__ = ["SizeWarning", "array", "available_memory", "check_memory", "float_array", "format_bytes", "indices",
+           "integer", "is_int", "numeric", "real", "suggest", "vector"]

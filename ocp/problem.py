@@ -34,7 +34,20 @@ from .objective import ParameterLayout, applied_forces, keyframe_costs, objectiv
 from .rollout import build_rollout, check_step, single_output
 from .trajectory import Trajectory
 
-__all__ = ["KeyframeProblem", "ProblemFunctions"]
+__all__ = ["KeyframeProblem", "ProblemFunctions", "memory_estimate", "rollout_divergence"]
+
+#: A state farther than this many scene sizes L (or faster than L / T this many times) has diverged.
+ABSURD_SCALE = 1e6
+#: A diverging rollout is named at the first step of its run of states beyond this many L.
+ONSET_SCALE = 10.0
+
+#: Upper bound of ``base``: mapaccum unrolls up to ``base`` steps per loop level, so a large base
+#: is a fully unrolled graph (base = 10**9 took 21.7 GB); 1000 is far past any speed-up.
+MAX_BASE = 1000
+
+# Copies of the trajectory and of the controls that a solve holds at once (see memory_estimate).
+_TRAJECTORY_COPIES = 4
+_CONTROL_COPIES = 32
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,7 +126,7 @@ class KeyframeProblem:
         self.n_steps = _checks.integer("n_steps", n_steps, minimum=1)
         self.dt = _checks.real("dt", dt, positive=True)
         self.alpha = _checks.real("alpha", alpha, nonnegative=True)
-        self.base = _checks.integer("base", base, minimum=2)
+        self.base = _checks.integer("base", base, minimum=2, maximum=MAX_BASE)
         self.x0 = _checks.array("x0", x0, (n, d))
         self.v0 = _checks.array("v0", v0, (n, d))
         self.controls = PerParticleForces() if controls is None else controls
@@ -131,6 +144,11 @@ class KeyframeProblem:
         self.keyframes = keyframes
         self.u_shape = tuple(self.controls.shape(self.n_steps, n, d))
         self.n_controls = int(np.prod(self.u_shape))
+        _checks.check_memory(f"this problem (n_steps = {self.n_steps}, n_state = {model.n_state}, "
+                             f"n_controls = {self.n_controls})", memory_estimate(model.n_state, self.n_steps,
+                                                                                  self.n_controls),
+                             "use fewer steps (n_steps), fewer particles, or a coarser control map "
+                             "(ocp.SplineForces)")
         self.u_bounds = _box_bounds(u_bounds, self.u_shape, self.n_controls)
         self.force_limit = (None if force_limit is None
                             else _checks.real("force_limit", force_limit, positive=True))
@@ -205,9 +223,7 @@ class KeyframeProblem:
         """u as a flat float vector (n_controls,); accepts the shaped array too."""
         if u is None:
             return np.zeros(self.n_controls)
-        if isinstance(u, (str, bytes)):
-            raise TypeError("u must be a numeric array")
-        arr = np.asarray(u, dtype=float)
+        arr = _checks.numeric("u", u)
         if arr.size != self.n_controls:
             raise ValueError(f"u has {arr.size} entries (shape {arr.shape}); expected shape "
                              f"{self.u_shape} or a flat vector of n_controls = {self.n_controls}")
@@ -297,6 +313,22 @@ class KeyframeProblem:
 
 
 # ---------------------------------------------------------------------------- checks at construction
+def rollout_divergence(problem, Q: np.ndarray) -> DivergenceError | None:
+    """The :class:`ocp.DivergenceError` of the rollout Q (N+1, n_state) of ``problem``, or None (see _divergence)."""
+    return _divergence(np.asarray(Q, dtype=float), problem.model, problem.dt)
+
+
+def memory_estimate(n_state: int, n_steps: int, n_controls: int) -> float:
+    """Bytes a single-shooting solve of this size holds at once (an estimate, for the size guard).
+
+    The stored trajectory Q (n_state × (N+1) float64) several times (the rollout's output, the
+    states the reverse sweep reads, the adjoints q̂_n, a simulated copy) and the controls
+    (n_controls float64) about 32 times (u, the gradient, the best iterate, L-BFGS's 2m = 20
+    correction vectors and its work vectors).
+    """
+    return 8.0 * (_TRAJECTORY_COPIES * n_state * (n_steps + 1) + _CONTROL_COPIES * n_controls)
+
+
 def _exogenous_forces(model, n_steps: int, dt: float) -> np.ndarray | None:
     """The model's time-only forces e_n as a (n_particles*dim, n_steps) array, or None."""
     make = getattr(model, "exogenous_forces", None)  # optional part of the model protocol
@@ -335,7 +367,9 @@ def _box_bounds(u_bounds, u_shape: tuple, n_controls: int):
         raise ValueError("u_bounds must be None or a pair (lower, upper)")
     bounds = []
     for name, b in zip(("lower", "upper"), u_bounds):
-        arr = np.asarray(b, dtype=float)
+        if b is None:
+            b = -np.inf if name == "lower" else np.inf
+        arr = _checks.numeric(f"u_bounds {name}", b)
         if arr.size == n_controls:
             arr = arr.reshape(u_shape)
         try:
@@ -349,18 +383,65 @@ def _box_bounds(u_bounds, u_shape: tuple, n_controls: int):
             raise ValueError(f"u_bounds {name} contains NaN; use ±inf for no bound")
     if np.any(lo > hi):
         raise ValueError("u_bounds lower exceeds upper somewhere; give lower <= upper")
+    if np.any(lo == np.inf) or np.any(hi == -np.inf):
+        raise ValueError("u_bounds has lower = inf or upper = -inf somewhere, which no control satisfies; "
+                         "use -inf (lower) and inf (upper) for no bound")
+    if np.any(lo == hi):
+        k = int(np.argmax(lo == hi))
+        raise ValueError(f"u_bounds lower = upper = {lo[k]:g} at control {k}: a fixed control cannot be optimised "
+                         "(and L-BFGS-B has nothing to do); give lower < upper, or fix forces with a control "
+                         "map that leaves them out (ocp.SubsetForces)")
+    if np.all(lo == -np.inf) and np.all(hi == np.inf):
+        return None  # ±inf everywhere is no bound
     return lo, hi
 
 
+def _scene_scale(Q: np.ndarray, model) -> float:
+    """L [m], the scene's size from q_0 = Q[0]: the larger of the initial positions' extent and their
+    distance from the origin, and at least 1 m (a single particle at the origin has no extent)."""
+    x0, _ = unpack_state(Q[:1], model.n_particles, model.dim)
+    x0 = x0[0]
+    if not np.all(np.isfinite(x0)):
+        return 1.0
+    return float(max(np.ptp(x0, axis=0).max(initial=0.0), np.abs(x0).max(initial=0.0), 1.0))
+
+
 def _divergence(Q: np.ndarray, model, dt: float) -> DivergenceError | None:
-    """The error naming the first non-finite state of Q (N+1, n_state), or None if Q is finite."""
-    bad = ~np.all(np.isfinite(Q), axis=1)
-    if not bad.any():
+    """The error naming where the rollout Q (N+1, n_state) diverged, or None if it did not.
+
+    A rollout has diverged when a state is NaN or inf, or when it grows past a physically
+    absurd bound taken from the scene itself: a position farther than ABSURD_SCALE × L from the
+    initial centroid, or a speed above ABSURD_SCALE × L / dt (crossing a million scenes in one
+    step), L = :func:`_scene_scale`. The step reported is where the blow-up started: the first
+    step of the run of positions beyond ONSET_SCALE × L from the centroid that leads to
+    the breach, so an explicit cloth past its stability limit is named at step ~6, not at the
+    step ~90 where floats overflow.
+    """
+    n, d = model.n_particles, model.dim
+    with np.errstate(all="ignore"):
+        x, v = unpack_state(Q, n, d)
+        L = _scene_scale(Q, model)
+        centre = x[0].mean(axis=0)
+        far = np.abs(x - centre).max(axis=(1, 2)) / L
+        fast = np.abs(v).max(axis=(1, 2)) * dt / L
+        bad = ~np.all(np.isfinite(Q), axis=1)
+        far[bad] = np.inf
+        size = np.fmax(far, fast)
+        size[bad] = np.inf
+    beyond = ~(size <= ABSURD_SCALE)
+    if not beyond.any():
         return None
-    n = int(np.argmax(bad))
+    breach = int(np.argmax(beyond))
+    calm = np.flatnonzero(far[:breach] <= ONSET_SCALE)
+    onset = int(calm[-1]) + 1 if calm.size else 0
+    onset = min(onset, breach)
     dt_max = _stability_limit(model)
     hint = f" (the model's stability estimate is dt <= {dt_max:.3g} s)" if dt_max is not None else ""
+    what = ("is NaN or inf" if not np.all(np.isfinite(Q[breach])) else
+            f"is beyond {ABSURD_SCALE:.0e} × the scene's size (L = {L:.3g} m, or L per step dt)")
+    start = (f"from step {onset} (t = {onset * dt:g} s), where it first grows past {ONSET_SCALE:g} L: "
+             if onset < breach else f"at step {onset} (t = {onset * dt:g} s): ")
     return DivergenceError(
-        f"the rollout diverged: state q_{n} at step {n} (t = {n * dt:g} s) is NaN or inf. "
+        f"the rollout diverged {start}state q_{breach} at step {breach} {what}. "
         f"Use a smaller dt than {dt:g} s{hint}, or an implicit integrator "
-        "(models.Cloth(integrator='implicit_euler')), or smaller controls.", n)
+        "(models.Cloth(integrator='implicit_euler')), or smaller controls.", onset)

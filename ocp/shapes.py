@@ -28,6 +28,15 @@ UNION_EPS = 1e-12
 REGION_GRID = 400
 
 
+def _unit_axis(name: str, axis: np.ndarray) -> np.ndarray:
+    """``axis`` (3,) scaled to length 1 (scaled first by its largest entry, so 1e-200 does not underflow)."""
+    scale = float(np.max(np.abs(axis)))
+    if scale == 0.0:
+        raise ValueError(f"{name} is the zero vector; a plane axis must be a nonzero direction")
+    axis = axis / scale
+    return axis / np.linalg.norm(axis)
+
+
 def _convex_halfplanes(name, poly) -> np.ndarray:
     """(E, 3) rows (n_x, n_y, c) of the outward unit normals and offsets of a convex polygon."""
     P = _checks.array(name, poly)
@@ -109,8 +118,11 @@ class ShapeKeyframe(Keyframe):
         object.__setattr__(self, "polygons", tuple(np.asarray(p, float) for p in polys))
         _checks.real("ShapeKeyframe.fill", self.fill, nonnegative=True)
         if self.plane is not None:
-            o, a1, a2 = (_checks.array("ShapeKeyframe.plane", p, (3,)) for p in self.plane)
-            e1 = a1 / np.linalg.norm(a1)
+            if isinstance(self.plane, (str, bytes)) or len(self.plane) != 3:
+                raise ValueError("ShapeKeyframe.plane must be (origin, axis_1, axis_2), each (3,)")
+            o, a1, a2 = (_checks.array(f"ShapeKeyframe.plane[{k}]", p, (3,)) for k, p in enumerate(self.plane))
+            a1, a2 = (_unit_axis(f"ShapeKeyframe.plane[{k}]", a) for k, a in ((1, a1), (2, a2)))
+            e1 = a1
             a2 = a2 - e1 * (e1 @ a2)
             if np.linalg.norm(a2) < GEOMETRY_TOL:
                 raise ValueError("ShapeKeyframe.plane axes are parallel; give two independent axes")

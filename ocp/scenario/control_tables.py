@@ -25,7 +25,7 @@ def _read_controls(ctx: _Context, top: _Table, model, x0):
     """
     data = top.get("controls", {}, "table")
     kind = data.get("type", "per_particle")
-    if kind not in _CONTROL_TYPES:
+    if not isinstance(kind, str) or kind not in _CONTROL_TYPES:
         ctx.fail(("controls", "type"),
                  f"unknown controls type {kind!r}{_checks.suggest(str(kind), _CONTROL_TYPES)}")
     cls, params = _CONTROL_TYPES[kind]
@@ -42,11 +42,21 @@ def _read_controls(ctx: _Context, top: _Table, model, x0):
     controls = _call(table, None, cls, **kwargs)
     bounds = None
     if "lower" in table or "upper" in table:
-        lo = table.get("lower", -np.inf, "real")
-        hi = table.get("upper", np.inf, "real")
+        lo = float(table.get("lower", -np.inf, "bound"))
+        hi = float(table.get("upper", np.inf, "bound"))
+        if lo == np.inf:
+            table.fail("lower", "[controls] lower = inf leaves no admissible control; give a finite lower "
+                                "bound, or -inf (or no lower key) for none")
+        if hi == -np.inf:
+            table.fail("upper", "[controls] upper = -inf leaves no admissible control; give a finite upper "
+                                "bound, or inf (or no upper key) for none")
         if lo > hi:
             table.fail("lower", f"[controls] lower = {lo} exceeds upper = {hi}")
-        bounds = (float(lo), float(hi))
+        if lo == hi:
+            table.fail("lower", f"[controls] lower = upper = {lo} fixes every control, leaving nothing to "
+                                "optimise; give lower < upper")
+        # lower = -inf and upper = inf is no bound at all
+        bounds = None if (lo, hi) == (-np.inf, np.inf) else (lo, hi)
     force_limit = None
     if "force_limit" in table:
         force_limit = float(table.get("force_limit", kind="real"))

@@ -15,6 +15,8 @@ from ..shapes import ShapeKeyframe
 from .locate import _call, _Context, _named_key, _Table
 from .selection import _selection
 
+# The most sides a circle's polygon may have.
+_MAX_CIRCLE_SIDES = 1024
 # Default number of sides of the regular polygon that stands for a ``circle`` region.
 _CIRCLE_SIDES = 32
 
@@ -145,8 +147,9 @@ def _circle(table: _Table) -> np.ndarray:
     if c.shape != (3,) or c[2] <= 0:
         table.fail("circle", f"{table.what} circle must be [cx, cy, radius] with radius > 0")
     sides = table.get("sides", _CIRCLE_SIDES, "int")
-    if sides < 3:
-        table.fail("sides", f"{table.what} sides must be >= 3")
+    if not 3 <= sides <= _MAX_CIRCLE_SIDES:
+        table.fail("sides", f"{table.what} sides must be in 3..{_MAX_CIRCLE_SIDES} (a polygon of more sides "
+                            f"is no rounder on screen, and each side is a term of the penalty), got {sides}")
     a = 2 * np.pi * np.arange(sides) / sides
     return np.column_stack([c[0] + c[2] * np.cos(a), c[1] + c[2] * np.sin(a)])
 
@@ -230,7 +233,7 @@ def _read_keyframes(ctx: _Context, top: _Table, model, x0, dt: float, n_steps: i
             ctx.fail(path, f"[[keyframes]] #{i + 1} must be a table")
         if "type" not in spec:
             ctx.fail(path, f"[[keyframes]] #{i + 1} needs type = one of {', '.join(_KEYFRAME_TYPES)}")
-        if spec["type"] not in _KEYFRAME_TYPES:
+        if not isinstance(spec["type"], str) or spec["type"] not in _KEYFRAME_TYPES:
             ctx.fail(path + ("type",), f"unknown keyframe type {spec['type']!r}"
                                        f"{_checks.suggest(str(spec['type']), _KEYFRAME_TYPES)}")
         table = _Table(ctx, spec, path, _KEYFRAME_TYPES[spec["type"]][0])

@@ -22,7 +22,7 @@ from ..problem import KeyframeProblem
 from ..solvers import SOLVERS
 from .control_tables import _read_controls
 from .keyframe_tables import _read_keyframes
-from .locate import _Context, _named_key, _parse_toml, _Table
+from .locate import _Context, _named_key, _parse_toml, _Table, strip_bom
 from .model_tables import _read_initial_state, _read_model
 from .smoke import _apply_smoke, _check_smoke, _keyframe_scale, smoke_enabled
 
@@ -162,6 +162,9 @@ def scenario_from_text(text: str, *, source: str = "<scenario>", path: Path | No
     that a mistake in ``[smoke]`` is reported whichever size is loaded.
     """
     smoke = smoke_enabled() if smoke is None else bool(smoke)
+    if not isinstance(text, str):
+        raise TypeError(f"{source}: the scenario text must be a str, got {type(text).__name__}")
+    text = strip_bom(text)
     raw = _parse_toml(text, source)
     ctx = _Context(text, source)
     top = _Table(ctx, raw, (), _TOP_KEYS, "the top level")
@@ -231,6 +234,7 @@ def _read_solver(ctx: _Context, top: _Table) -> tuple[str, dict]:
             options[name] = dict(sub.data)
     for name, entry in SOLVERS.items():
         kwargs = _solver_kwargs(options, name)
+        _check_booleans(ctx, entry, options, kwargs)
         try:
             entry.factory(**kwargs)
         except (TypeError, ValueError) as exc:
@@ -238,6 +242,19 @@ def _read_solver(ctx: _Context, top: _Table) -> tuple[str, dict]:
             bad = _named_key(kwargs, str(exc))
             ctx.fail(where + ((bad,) if bad is not None else ()), f"solver {name!r}: {exc}")
     return solver_name, options
+
+
+def _check_booleans(ctx: _Context, entry, options: dict, kwargs: dict) -> None:
+    """Refuse a non-bool value for a solver option whose default is a bool (``codegen = "no"`` is not false)."""
+    factory = entry.factory
+    if not dataclasses.is_dataclass(factory):
+        return
+    defaults = {f.name: f.default for f in dataclasses.fields(factory)}
+    for key, value in kwargs.items():
+        if isinstance(defaults.get(key), bool) and not isinstance(value, bool):
+            where = ("solver", entry.name) if key in options.get(entry.name, {}) else ("solver",)
+            ctx.fail(where + (key,), f"solver {entry.name!r}: {key} must be true or false (a TOML "
+                                     f"boolean, unquoted), got {value!r}")
 
 
 def _read_output(top: _Table, dt: float) -> Output:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import math
 import re
 import tomllib
 
@@ -26,7 +27,11 @@ _HEADER = re.compile(r"^\s*(\[\[?)\s*([^\]]+?)\s*\]\]?\s*$")
 
 
 def _parse_toml(text: str, source: str) -> dict:
-    """``tomllib.loads(text)``; a syntax error becomes a ValueError quoting the bad line."""
+    """``tomllib.loads(text)``; a syntax error becomes a ValueError quoting the bad line.
+
+    A leading UTF-8 byte-order mark (U+FEFF, written by some Windows editors) is accepted and ignored.
+    """
+    text = strip_bom(text)
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -39,6 +44,11 @@ def _parse_toml(text: str, source: str) -> dict:
             if 1 <= k <= len(lines):
                 line = f"\n    {k} | {lines[k - 1]}"
         raise ValueError(f"{source}: malformed TOML: {msg}{line}") from None
+
+
+def strip_bom(text: str) -> str:
+    """``text`` without a leading byte-order mark U+FEFF (TOML forbids it; editors write it)."""
+    return text[1:] if text.startswith("\ufeff") else text
 
 
 def _strip_comment(line: str) -> str:
@@ -150,7 +160,11 @@ class _Context:
 
 _KINDS = {  # kind -> (test, how an error names it)
     "int": (lambda v: isinstance(v, int) and not isinstance(v, bool), "an integer"),
-    "real": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool), "a number"),
+    "real": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v),
+             "a number"),
+    # a bound: ±inf means "no bound", NaN is still refused
+    "bound": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and not math.isnan(v),
+              "a number (inf or -inf for no bound)"),
     "bool": (lambda v: isinstance(v, bool), "true or false"),
     "str": (lambda v: isinstance(v, str), "a string"),
     "table": (lambda v: isinstance(v, dict), "a table"),
@@ -190,7 +204,8 @@ class _Table:
     def get(self, key, default=_MISSING, kind: str | None = None):
         """The value at ``key`` (``default`` if absent; required without one), checked to be a ``kind``.
 
-        kind : "int", "real", "bool", "str", "table" or "list" (None: any value).
+        kind : "int", "real" (finite), "bound" (a number or ±inf, not NaN), "bool", "str",
+        "table" or "list" (None: any value).
         """
         if key not in self.data:
             if default is _MISSING:
@@ -203,6 +218,8 @@ class _Table:
 
     def _check(self, key, value, kind):
         test, words = _KINDS[kind]
+        if kind == "real" and _KINDS["bound"][0](value) and not test(value):
+            words = "finite"  # inf, where a finite number is needed
         if not test(value):
             prefix = f"{self.what} " if self.path else ""
             self.fail(key, f"{prefix}{key} must be {words}, got {value!r}")

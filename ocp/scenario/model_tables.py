@@ -160,7 +160,7 @@ class _ClothType(_ModelType):
                                                     "[model] pinned"),
                                              (table.data.get("rows"), table.data.get("cols")))
         elif isinstance(params.get("pinned"), np.ndarray):
-            params["pinned"] = params["pinned"].astype(int).tolist()
+            params["pinned"] = params["pinned"].tolist()  # Cloth checks them: 0.5 is no index
         if "obstacles" in table:
             params["obstacles"] = self._obstacles(table)
         rows, cols = params.pop("rows"), params.pop("cols")
@@ -177,7 +177,7 @@ class _ClothType(_ModelType):
             if not isinstance(spec, dict) or "type" not in spec:
                 table.ctx.fail(path, f"[[model.obstacles]] #{i + 1} needs type = one of {', '.join(sorted(kinds))}")
             kind = spec["type"]
-            if kind not in kinds:
+            if not isinstance(kind, str) or kind not in kinds:
                 table.ctx.fail(path + ("type",), f"unknown obstacle type {kind!r}"
                                                  f"{_checks.suggest(str(kind), kinds)}")
             sub = _Table(table.ctx, spec, path, ["type"] + _init_params(kinds[kind]),
@@ -214,7 +214,7 @@ def _read_model(ctx: _Context, top: _Table) -> tuple[_ModelType, object]:
     if "type" not in model_data:
         ctx.fail(("model",), f"[model] needs type = one of {', '.join(MODEL_TYPES)}")
     kind = model_data["type"]
-    if kind not in MODEL_TYPES:
+    if not isinstance(kind, str) or kind not in MODEL_TYPES:
         ctx.fail(("model", "type"), f"unknown model type {kind!r}{_checks.suggest(str(kind), MODEL_TYPES)}")
     model_type = MODEL_TYPES[kind]
     model_table = _Table(ctx, model_data, ("model",), ["type"] + model_type.keys())

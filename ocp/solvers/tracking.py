@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..problem import rollout_divergence
 from ..solution import Iterate, Solution, Status
 from .base import StopSolve
 from .progress import ProgressPrinter
@@ -158,6 +159,12 @@ class Tracker:
         stats = dict(stats or {})
         if self.n_nonfinite and self.last.u is not None:
             self._explain_divergence(stats)
+        diverged = rollout_divergence(problem, traj.q)
+        if diverged is not None:
+            # Finite but absurd (|x| ~ 1e99 m) is divergence too, never CONVERGED.
+            status = Status.NONFINITE
+            stats["first_nonfinite_step"] = diverged.step
+            stats["message"] = f"the returned controls' rollout diverged: {diverged}"
         stats.setdefault("time_evaluation", self.time_evaluation)
         stats["time_optimizer"] = max(wall - stats["time_evaluation"], 0.0)
         stats["optimizer_share"] = stats["time_optimizer"] / wall if wall > 0 else 0.0
