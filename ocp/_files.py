@@ -6,18 +6,31 @@
 * :func:`atomic_path` is the same for writers that want a file name, not a file
   object (matplotlib's ``savefig`` and animation writers).
 * :func:`to_json` turns numpy scalars and small arrays into plain JSON values.
+* :func:`clean_stale_temporaries` removes what a killed writer (``kill -9``) left behind.
+
+Temporary names are unique per process and created exclusively (``mkstemp``:
+``O_CREAT | O_EXCL``, so a planted file or symlink of that name is never opened
+or followed); their names carry the writer's pid, ``.<stem>.<pid>.<random>.tmp<suffix>``,
+so that the temporaries of dead processes can be recognised and removed.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import re
+import shutil
+import stat
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["atomic_path", "atomic_write", "to_json", "write_bytes"]
+__all__ = ["atomic_path", "atomic_write", "check_regular_file", "clean_stale_temporaries", "to_json",
+           "write_bytes"]
+
+# ".<stem>.<pid>.<8 random>.tmp<suffix>"
+_TEMPORARY = re.compile(r"^\..*\.(?P<pid>\d+)\.[A-Za-z0-9_]{8}\.tmp(dir|\.[^/]*)?$")
 
 #: Arrays up to this many entries are written into JSON as lists; larger ones are dropped.
 JSON_ARRAY_LIMIT = 64
@@ -29,10 +42,14 @@ def _umask() -> int:
     return mask
 
 
+def _prefix(path: Path) -> str:
+    return f".{path.stem}.{os.getpid()}."
+
+
 def _temporary(path: Path) -> tuple[int, str]:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}")
-    os.chmod(tmp, 0o666 & ~_umask())
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=_prefix(path), suffix=f".tmp{path.suffix}")
+    os.fchmod(fd, 0o666 & ~_umask())  # on the descriptor: never follows a name
     return fd, tmp
 
 
@@ -76,6 +93,71 @@ def write_bytes(path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically."""
     with atomic_write(path) as f:
         f.write(data)
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, OSError):
+        return True  # someone else's live process (or not ours to judge)
+    return True
+
+
+def clean_stale_temporaries(folder) -> list[Path]:
+    """Remove the temporaries in ``folder`` that this user's dead processes left (``kill -9`` mid-write).
+
+    Only names of the form written here (``.<stem>.<pid>.<random>.tmp…``), owned by
+    this user, whose pid is not a running process. Returns what was removed.
+    """
+    folder = Path(folder)
+    removed = []
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return removed
+    uid = os.getuid() if hasattr(os, "getuid") else None
+    for entry in entries:
+        m = _TEMPORARY.match(entry.name)
+        if not m:
+            continue
+        try:
+            info = entry.stat(follow_symlinks=False)
+        except OSError:
+            continue
+        if (uid is not None and info.st_uid != uid) or _alive(int(m.group("pid"))):
+            continue
+        with contextlib.suppress(OSError):
+            if stat.S_ISDIR(info.st_mode):
+                shutil.rmtree(entry.path)
+            else:
+                os.unlink(entry.path)
+            removed.append(Path(entry.path))
+    return removed
+
+
+def check_regular_file(path, what: str) -> Path:
+    """``path`` if it names a regular file (symlinks to one included); else a clear error.
+
+    A FIFO or a device would block or stream forever when read, a folder cannot be read:
+    ValueError naming ``what`` (e.g. "scenario file") and what the path is instead.
+    FileNotFoundError if nothing is there.
+    """
+    path = Path(path)
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{what} {str(path)!r} does not exist") from None
+    except OSError as exc:
+        raise ValueError(f"{what} {str(path)!r} cannot be read: {exc.strerror or exc}") from None
+    if not stat.S_ISREG(mode):
+        kind = ("a folder" if stat.S_ISDIR(mode) else "a FIFO (named pipe)" if stat.S_ISFIFO(mode) else
+                "a device or socket")
+        raise ValueError(f"{what} {str(path)!r} is {kind}, not a regular file; give the path of a file")
+    return path
 
 
 _DROP = object()

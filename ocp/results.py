@@ -153,9 +153,9 @@ class Result:
             "format": FORMAT, "version": FORMAT_VERSION, "created": self.created,
             "dt": self.dt, "n_steps": self.n_steps, "n_particles": int(self.x.shape[1]),
             "dim": int(self.x.shape[2]), "u_shape": list(self.u.shape),
-            "objective": self.objective, "status": self.status, "solver": self.solver,
+            "objective": to_json(self.objective), "status": self.status, "solver": self.solver,
             "iterations": self.iterations, "n_evaluations": self.n_evaluations,
-            "wall_time": self.wall_time, "keyframe_errors": [float(e) for e in self.keyframe_errors],
+            "wall_time": to_json(self.wall_time), "keyframe_errors": [to_json(float(e)) for e in self.keyframe_errors],
             "stats": to_json(self.stats), "scenario": to_json(self.scenario),
             "output": to_json(self.output), "sessions": to_json(list(self.sessions)),
         }

@@ -42,12 +42,14 @@ def test_divergent_rollout_names_the_first_bad_step_and_the_fix():
     model = models.FreeParticles(1, 1, drag=30.0)
     with pytest.warns(ocp.StabilityWarning, match=r"exceeds FreeParticles.max_stable_dt\(\)"):
         problem = ocp.KeyframeProblem(model, [[0.0]], [[1.0]], 800, 0.2, [ocp.StateKeyframe(800, x=[[1.0]])])
-    with pytest.raises(ocp.DivergenceError, match=r"step 440 .* smaller dt .* implicit") as info:
+    # v_{n+1} = (1 − dt·drag) v_n = −5 v_n, x_{n+1} = x_n + dt v_{n+1}: x = 0, −1, 4, −21, … m passes
+    # 10 L = 10 m at step 3 and overflows to inf only at step 440; the error names step 3, where it starts.
+    with pytest.raises(ocp.DivergenceError, match=r"from step 3 .* smaller dt .* implicit") as info:
         problem.simulate()
-    assert info.value.step == 440
+    assert info.value.step == 3
     sol = ocp.solve(problem, ocp.LBFGS(codegen=False))
     assert sol.status is ocp.Status.NONFINITE
-    assert sol.stats["first_nonfinite_step"] == 440
+    assert sol.stats["first_nonfinite_step"] == 3
     assert "smaller dt" in sol.stats["message"]
 
 

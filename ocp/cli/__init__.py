@@ -42,3 +42,10 @@ def main(argv=None, prog: str = "keyframe") -> int:
     except (ValueError, TypeError, FileNotFoundError, ImportError) as exc:
         warn(f"error: {exc}")
         return EXIT_ERROR
+    except MemoryError:
+        warn("error: out of memory; use a smaller problem (fewer steps or particles, or the [smoke] sizes)")
+        return EXIT_ERROR
+    except OSError as exc:  # a file or folder the run needs: one line, not a traceback
+        where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
+        warn(f"error: {exc.strerror or exc}{where}")
+        return EXIT_ERROR

@@ -109,7 +109,8 @@ class Progress(ProgressPrinter):
         if not cheap and self._t_error > self.error_budget * elapsed and not math.isnan(self.last_error):
             return self.last_error, False
         t = time.perf_counter()
-        errors = self.problem.keyframe_errors(it.u)
+        # check=False: a diverging iterate shows its (huge or NaN) error; the solver reports the divergence
+        errors = self.problem.keyframe_errors(trajectory=self.problem.simulate(it.u, check=False))
         self._last_cost = time.perf_counter() - t
         self._t_error += self._last_cost
         self.last_error = float(np.max(errors)) if errors.size else math.nan

@@ -12,8 +12,11 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import os
 import signal
 import sys
+import tempfile
+import time
 from pathlib import Path
 
 from ..results import Result, save_result
@@ -131,14 +134,14 @@ class SolveSession:
                 raise
             with interrupts(hold=True):
                 result = self._best_so_far("INTERRUPTED")
-                save_result(result, self.result_path)
+                self.save(result)
             return result, True
         with interrupts(hold=True):
             result = Result.from_solution(solution, dt=problem.dt, previous=self.previous,
                                           **provenance(self.scenario))
             if self._stop and result.status != "INTERRUPTED":
                 result = _interrupted(result)
-            save_result(result, self.result_path)
+            self.save(result)
         return result, bool(self._stop) or result.status == "INTERRUPTED"
 
     def _on_iterate(self, iterate) -> None:
@@ -156,7 +159,24 @@ class SolveSession:
 
     def _save_running(self, progress: Progress) -> None:
         wall_time = progress.history_time[-1] if progress.history_time else 0.0
-        save_result(self._best_so_far("RUNNING", wall_time), self.result_path)
+        self.save(self._best_so_far("RUNNING", wall_time))
+
+    def save(self, result: Result) -> Path:
+        """Save ``result`` to ``result_path``; if that fails, to a fallback file (printed), never losing it.
+
+        The fallback is ``keyframe-<stem>-<pid>-<time>.npz`` in the system's temporary folder;
+        ``result_path`` then points there, so later (periodic) saves go there too.
+        """
+        try:
+            return save_result(result, self.result_path)
+        except OSError as exc:
+            fallback = Path(tempfile.gettempdir()) / (f"keyframe-{self.result_path.stem}-{os.getpid()}-"
+                                                      f"{time.strftime('%Y%m%d-%H%M%S')}.npz")
+            path = save_result(result, fallback)
+            warn(f"could not save the result to {self.result_path} ({exc.strerror or exc}); "
+                 f"saved it to {path} instead")
+            self.result_path = path
+            return path
 
 
 def _interrupted(result: Result) -> Result:

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from .. import _checks
-from .._files import to_json
+from .._files import check_regular_file, to_json
 from ..problem import KeyframeProblem
 from ..solvers import SOLVERS
 from .control_tables import _read_controls
@@ -29,6 +29,7 @@ from .smoke import _apply_smoke, _check_smoke, _keyframe_scale, smoke_enabled
 _TOP_KEYS = ["name", "description", "n_steps", "dt", "alpha", "model", "initial_state", "controls",
              "keyframes", "solver", "output", "smoke"]
 _DEFAULT_SOLVER = "lbfgs"
+MAX_SCENARIO_BYTES = 16 * 2**20  # a scenario is a few kB of text; refuse what cannot be one
 _DEFAULT_ALPHA = 1e-3
 
 
@@ -142,11 +143,15 @@ def load_scenario(path, smoke: bool | None = None) -> Scenario:
     Raises ValueError (one, naming the file, line and key) for unknown keys,
     malformed TOML and invalid values.
     """
-    path = Path(path)
+    path = check_regular_file(path, "scenario file")
+    if path.stat().st_size > MAX_SCENARIO_BYTES:
+        raise ValueError(f"scenario file {str(path)!r} is {path.stat().st_size} bytes; a scenario is text of "
+                         f"at most {MAX_SCENARIO_BYTES} bytes")
     try:
         text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise FileNotFoundError(f"scenario file {str(path)!r} does not exist") from None
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"scenario file {str(path)!r} is not UTF-8 text ({exc.reason} at byte {exc.start}); "
+                         "save it as UTF-8") from None
     return scenario_from_text(text, source=str(path), path=path, smoke=smoke)
 
 

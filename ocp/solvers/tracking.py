@@ -164,7 +164,7 @@ class Tracker:
             # Finite but absurd (|x| ~ 1e99 m) is divergence too, never CONVERGED.
             status = Status.NONFINITE
             stats["first_nonfinite_step"] = diverged.step
-            stats["message"] = f"the returned controls' rollout diverged: {diverged}"
+            stats["message"] = f"{diverged} (the rollout of the returned controls)"
         stats.setdefault("time_evaluation", self.time_evaluation)
         stats["time_optimizer"] = max(wall - stats["time_evaluation"], 0.0)
         stats["optimizer_share"] = stats["time_optimizer"] / wall if wall > 0 else 0.0
