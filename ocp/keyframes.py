@@ -48,6 +48,12 @@ class Keyframe:
         target parameters and the selected particle indices ``sel``."""
         raise NotImplementedError
 
+    def pack_key(self, model):
+        """A hashable key: keyframes with equal keys have the same cost structure ``cost(X, V, t, ...)``
+        (only the target t differs), so :func:`ocp.objective.keyframe_costs` evaluates them as one
+        mapped term. None (the default) never packs."""
+        return None
+
     def selection(self, model) -> list[int]:
         """Indices of the particles this keyframe constrains (all by default)."""
         return list(range(model.n_particles))
@@ -115,6 +121,9 @@ class StateKeyframe(Keyframe):
                 raise ValueError(f"StateKeyframe.{part} has shape {val.shape}; expected "
                                  f"({n_sel}, {model.dim}) = (selected particles, dim)")
 
+    def pack_key(self, model):
+        return ("state", self.x is not None, self.v is not None, tuple(self.selection(model)))
+
     def target_vector(self, model):
         parts = [getattr(self, p).ravel() for p in ("x", "v") if getattr(self, p) is not None]
         return np.concatenate(parts)
@@ -166,6 +175,9 @@ class CenterOfMassKeyframe(Keyframe):
 
     def count(self, model):
         return 1
+
+    def pack_key(self, model):
+        return ("center_of_mass", self.velocity is not None)
 
     def target_vector(self, model):
         parts = [self.target] + ([self.velocity] if self.velocity is not None else [])

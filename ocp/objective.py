@@ -65,17 +65,64 @@ class ParameterLayout:
                               + [np.asarray(t, float).ravel() for t in targets])
 
 
+#: Keyframes of one structure (``Keyframe.pack_key``) at least this many become one mapped term.
+PACK_MIN = 2
+
+
 def keyframe_costs(Q_all, p, layout: ParameterLayout, keyframes, model):
-    """MX vector (K,) of the squared mismatches c_k from states Q_all (n_state, N+1)."""
-    nd = model.n_particles * model.dim
-    costs = []
+    """MX vector (K,) of the squared mismatches c_k from states Q_all (n_state, N+1).
+
+    Keyframes with the same ``pack_key`` (e.g. every centre-of-mass keyframe) are packed: one
+    cost Function c(q, t) of a single keyframe is mapped over their steps, its inputs gathered
+    as data (the columns q_{n_k} of Q_all and the targets t_k from p, each one indexed read),
+    so the generated C holds one loop instead of one block per keyframe (3,000 keyframes:
+    benchmarks/keyframe_packing.py). Each c_k is the same arithmetic as unpacked.
+    """
+    masses = np.asarray(model.masses, float)
+    groups: dict = {}
     for k, kf in enumerate(keyframes):
-        q = Q_all[:, kf.step]
-        X = ca.reshape(q[:nd], model.dim, model.n_particles)
-        V = ca.reshape(q[nd:], model.dim, model.n_particles)
-        costs.append(kf.cost(X, V, p[layout.target(k)], np.asarray(model.masses, float),
-                             kf.selection(model)))
-    return ca.vertcat(*costs)
+        key = kf.pack_key(model)
+        groups.setdefault(("single", k) if key is None else ("pack", key), []).append(k)
+    parts, order = [], []
+    for members in groups.values():
+        if len(members) < PACK_MIN:
+            for k in members:
+                parts.append(_single_cost(Q_all[:, keyframes[k].step], p[layout.target(k)], keyframes[k],
+                                          model, masses))
+        else:
+            parts.append(_packed_costs(Q_all, p, layout, [keyframes[k] for k in members], members, model,
+                                       masses))
+        order.extend(members)
+    costs = ca.vertcat(*parts)
+    if order == list(range(len(keyframes))):
+        return costs
+    where = np.empty(len(order), dtype=int)
+    where[np.asarray(order)] = np.arange(len(order))
+    return costs[where.tolist()]  # back to keyframe order: one indexed read
+
+
+def _split_state(q, model):
+    nd = model.n_particles * model.dim
+    return (ca.reshape(q[:nd], model.dim, model.n_particles), ca.reshape(q[nd:], model.dim, model.n_particles))
+
+
+def _single_cost(q, target, kf, model, masses):
+    X, V = _split_state(q, model)
+    return kf.cost(X, V, target, masses, kf.selection(model))
+
+
+def _packed_costs(Q_all, p, layout: ParameterLayout, group, members, model, masses):
+    """(len(group),) costs of keyframes sharing one pack_key: c(q, t) mapped over their columns."""
+    first = group[0]
+    size = layout.target_sizes[members[0]]
+    q = ca.SX.sym("q", model.n_state)
+    t = ca.SX.sym("t", size)
+    cost = ca.Function("keyframe_cost", [q, t], [_single_cost(q, t, first, model, masses)])
+    steps = [kf.step for kf in group]
+    index = np.concatenate([np.arange(layout.target(k).start, layout.target(k).stop) for k in members])
+    targets = ca.reshape(p[index.tolist()], size, len(group))
+    columns = Q_all[:, steps]
+    return ca.reshape(cost.map(len(group))(columns, targets), len(group), 1)
 
 
 def objective(Q_all, effort, p, layout: ParameterLayout, keyframes, model):
