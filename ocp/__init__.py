@@ -17,7 +17,7 @@ from . import codegen, export, plotting, scenario
 from .adjoint import adjoint_gradient
 from .coarse_to_fine import CoarseToFine, solve_coarse_to_fine, transfer_controls
 from .controls import ControlMap, PerParticleForces, SharedForce, SplineForces, SubsetForces
-from .errors import CodegenWarning, CompileError, DivergenceError, StabilityWarning
+from .errors import CodegenWarning, CompileError, DivergenceError, SizeWarning, StabilityWarning
 from .export import export_result
 from .keyframes import CenterOfMassKeyframe, Keyframe, StateKeyframe
 from .problem import KeyframeProblem, ProblemFunctions
@@ -48,6 +48,7 @@ __all__ = [
     "Scenario",
     "ShapeKeyframe",
     "SharedForce",
+    "SizeWarning",
     "Solution",
     "SplineForces",
     "StabilityWarning",

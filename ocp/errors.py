@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-__all__ = ["CodegenWarning", "CompileError", "DivergenceError", "StabilityWarning"]
+from models._checks import SizeWarning
+
+__all__ = ["CodegenWarning", "CompileError", "DivergenceError", "SizeWarning", "StabilityWarning"]
 
 
 class DivergenceError(ValueError):

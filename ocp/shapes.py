@@ -158,6 +158,11 @@ class ShapeKeyframe(Keyframe):
         Y = Y[inside]
         return Y.mean(0), np.cov(Y.T, bias=True)
 
+    def pack_key(self, model):
+        # the half-planes, frame and moments are parameters; the polygons' edge counts, the
+        # selection and the fill weight (a constant in the cost) are structure
+        return ("shape", tuple(h.shape for h in self.halfplanes), float(self.fill), tuple(self.selection(model)))
+
     def target_vector(self, model):
         parts = [h.ravel() for h in self.halfplanes]
         if model.dim == 3:

@@ -218,7 +218,7 @@ class _Table:
 
     def _check(self, key, value, kind):
         test, words = _KINDS[kind]
-        if kind == "real" and _KINDS["bound"][0](value) and not test(value):
+        if kind == "real" and isinstance(value, float) and not math.isfinite(value):
             words = "finite"  # inf, where a finite number is needed
         if not test(value):
             prefix = f"{self.what} " if self.path else ""
