@@ -221,6 +221,22 @@ def test_a_failed_save_falls_back_to_a_printed_path(tmp_path):
     os.unlink(Path(m.group(1)).with_suffix(".json"))
 
 
+def test_concurrent_runs_with_pictures_into_one_folder_all_succeed(tmp_path):
+    (tmp_path / "s.toml").write_text(FLOCK.replace('name = "lbfgs"', 'name = "lbfgs"\ncodegen = false'))
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               OCP_SMOKE="1", MPLBACKEND="Agg")
+    procs = [subprocess.Popen([sys.executable, "-m", "ocp", "run", "s.toml", "--out", "same", "--quiet"],
+                              cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(3)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    for p, (out, err) in zip(procs, outs, strict=True):
+        assert p.returncode == 0, err
+        assert "gif: same/result.gif" in out
+    assert ocp.load_result(tmp_path / "same" / "result.npz").u.shape == (10, 4, 2)
+    leftovers = [p.name for p in (tmp_path / "same").iterdir() if ".tmp" in p.name]
+    assert leftovers == []
+
+
 def test_stale_temporaries_of_dead_processes_are_removed_and_live_ones_kept(tmp_path):
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
                           text=True).stdout.strip()
