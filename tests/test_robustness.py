@@ -25,7 +25,7 @@ import ocp
 from ocp import _files
 from ocp import objective as objective_module
 from ocp import scenario as sc
-from ocp.solvers import ipopt as ipopt_module
+from ocp.solvers import ipopt_setup
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -460,7 +460,22 @@ def test_a_failed_ipopt_setup_counts_zero_iterations():
         assert sol.status is ocp.Status.FAILED
         assert sol.iterations == 0 and sol.stats["iter_count"] == 0
     # the rule itself: IPOPT's count is kept only when the callback saw as many iterations
-    assert ipopt_module._iteration_count({"iter_count": 1684369006}, 0) == 0
-    assert ipopt_module._iteration_count({"iter_count": 727320196}, 1) == 0
-    assert ipopt_module._iteration_count({"iter_count": 7}, 8) == 7
-    assert ipopt_module._iteration_count({}, 5) == 4
+    assert ipopt_setup.iteration_count({"iter_count": 1684369006}, 0) == 0
+    assert ipopt_setup.iteration_count({"iter_count": 727320196}, 1) == 0
+    assert ipopt_setup.iteration_count({"iter_count": 7}, 8) == 7
+    assert ipopt_setup.iteration_count({}, 5) == 4
+
+
+def test_a_costly_exact_hessian_build_is_warned_and_one_that_cannot_fit_refused(monkeypatch):
+    problem = _slow_build_problem()  # x = nnz(∂f/∂q) · N = 1200 · 80
+    assert problem.step_function.sparsity_jac(0, 0).nnz() * problem.n_steps == 96_000
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ipopt_setup.check_build_cost(problem)  # about 2.4 s: no warning
+    big = problem.replace(n_steps=4000, keyframes=[ocp.CenterOfMassKeyframe(4000, [2.0, 1.0])])
+    with pytest.warns(ocp.SizeWarning, match=r"estimated to take about \d+ s .*limited-memory"):
+        ipopt_setup.check_build_cost(big)
+    monkeypatch.setenv("OCP_MEMORY_LIMIT", str(10**6))
+    with pytest.raises(ValueError, match=r"IPOPT's exact-Hessian NLP build needs about .* and this machine has "
+                                         r"976\.6 KB available"):
+        ocp.solve(problem, ocp.Ipopt(transcription="multiple_shooting", codegen=False))

@@ -40,6 +40,7 @@ from .. import _checks
 from ..solution import Solution, Status
 from ..transcription import NLP, TRANSCRIPTIONS, transcribe
 from .base import AbstractSolver, renamed_field, stopping_status
+from .ipopt_setup import build_interruptibly, check_build_cost, iteration_count
 from .tracking import Tracker
 
 __all__ = ["Ipopt"]
@@ -245,7 +246,9 @@ class Ipopt(AbstractSolver):
         opts["iteration_callback"] = on_iteration
         if self.time_limit is not None:
             tracker.time_limit = self.time_limit * TIME_LIMIT_FACTOR + TIME_LIMIT_SLACK
-        solver, stop = _build(lambda: ca.nlpsol(f"keyframe_ipopt_{nlp.name}", "ipopt", nlp.nlp, opts),
+        if self.hessian_approximation == "exact":
+            check_build_cost(problem)
+        solver, stop = build_interruptibly(lambda: ca.nlpsol(f"keyframe_ipopt_{nlp.name}", "ipopt", nlp.nlp, opts),
                               self.time_limit)
         t_setup = time.perf_counter() - t_setup
         if stop is not None:
@@ -266,7 +269,7 @@ class Ipopt(AbstractSolver):
         status = on_iteration.stop or _STATUS.get(ret, fallback)
         _keep_final_point(tracker, problem, u_final, status)
         stats = self._collect_stats(ipopt_stats, nlp, res, error, t_setup)
-        stats["iter_count"] = iterations = _iteration_count(ipopt_stats, len(tracker.history))
+        stats["iter_count"] = iterations = iteration_count(ipopt_stats, len(tracker.history))
         return tracker.solution(status, iterations, u_final, stats)
 
     def _solve_with_interrupts(self, solver, args: dict, on_iteration: _IterationCallback):
@@ -313,73 +316,6 @@ class Ipopt(AbstractSolver):
             stats["constraint_violation"] = float(violation.max()) if violation.size else 0.0
         stats.update({k: v for k, v in ipopt_stats.items() if k.startswith(("t_wall_nlp_", "n_call_nlp_"))})
         return stats
-
-
-def _iteration_count(ipopt_stats: dict, n_recorded: int) -> int:
-    """IPOPT's ``iter_count``, or the iterations the callback saw when that is not believable.
-
-    When IPOPT fails during its set-up (an unknown linear solver, no HSL library, …) its
-    statistics hold uninitialised memory (counts such as 1684369006 were seen); the callback,
-    which records the start and every iteration, then saw none: the count is 0.
-    """
-    seen = max(n_recorded - 1, 0)
-    count = ipopt_stats.get("iter_count")
-    if not _checks.is_int(count) or not 0 <= count <= seen + 1 or n_recorded == 0:
-        return seen
-    return int(count)
-
-
-#: Seconds between looks at Ctrl-C and the time limit while IPOPT builds its NLP.
-_BUILD_POLL = 0.1
-
-
-def _build(make: Callable, time_limit: float | None):
-    """(``make()``, None), or (None, the Status that stopped it): TIME_LIMIT, INTERRUPTED.
-
-    ``casadi.nlpsol`` with the exact Hessian of multiple shooting can take minutes (an
-    exact Lagrangian Hessian over every step: 669 s for flock_shapes at full size), and a
-    C++ call holds off Python's signal handling until it returns. So it runs in a worker
-    thread (CasADi releases the GIL while it builds) and this thread watches Ctrl-C and the
-    time limit; a stopped build is abandoned (the daemon thread ends on its own or with
-    the process). Its own errors: ValueError "IPOPT rejected …", MemoryError if it ran out.
-    """
-    box: dict = {}
-
-    def work():
-        try:
-            box["solver"] = make()
-        except BaseException as exc:  # handed to the waiting thread
-            box["error"] = exc
-
-    worker = threading.Thread(target=work, name="keyframe-ipopt-build", daemon=True)
-    stop: list[Status] = []
-    previous = None
-    if threading.current_thread() is threading.main_thread():
-        previous = signal.signal(signal.SIGINT, lambda signum, frame: stop.append(Status.INTERRUPTED))
-    t0 = time.perf_counter()
-    try:
-        worker.start()
-        while worker.is_alive() and not stop:
-            worker.join(_BUILD_POLL)
-            if time_limit is not None and time.perf_counter() - t0 > time_limit:
-                stop.append(Status.TIME_LIMIT)
-    except KeyboardInterrupt:
-        stop.append(Status.INTERRUPTED)
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGINT, previous)
-    if stop:
-        return None, stop[0]
-    error = box.get("error")
-    if error is not None:
-        text = str(error)
-        if isinstance(error, MemoryError) or "bad_alloc" in text:
-            raise MemoryError("IPOPT ran out of memory while building the NLP (for multiple shooting, "
-                              "hessian='limited-memory' needs far less)") from None
-        if isinstance(error, RuntimeError):
-            raise ValueError(f"IPOPT rejected its options: {text}") from None
-        raise error
-    return box["solver"], None
 
 
 def _keep_final_point(tracker: Tracker, problem, u_final: np.ndarray | None, status: Status) -> None:
