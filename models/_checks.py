@@ -14,8 +14,8 @@ import warnings
 
 import numpy as np
 
-__all__ = ["SizeWarning", "array", "available_memory", "check_memory", "float_array", "format_bytes", "indices",
-           "integer", "is_int", "numeric", "real", "suggest", "vector"]
+__all__ = ["SizeWarning", "array", "available_memory", "boolean", "check_memory", "float_array", "format_bytes",
+           "indices", "integer", "is_int", "numeric", "real", "suggest", "vector"]
 
 #: A problem estimated to need more than this fraction of the available memory gets a SizeWarning.
 WARN_FRACTION = 0.5
@@ -114,6 +114,13 @@ def numeric(name: str, value) -> np.ndarray:
 def is_int(value) -> bool:
     """True for Python and NumPy integers, False for bools."""
     return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
+def boolean(name: str, value) -> bool:
+    """``value`` if it is a bool (numpy bools too); a string such as "no" or a number is refused."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be True or False, got {type(value).__name__} {value!r}")
+    return bool(value)
 
 
 def integer(name: str, value, minimum: int | None = None, maximum: int | None = None) -> int:

@@ -7,6 +7,7 @@ from models._checks import (
     SizeWarning,
     array,
     available_memory,
+    boolean,
     check_memory,
     float_array,
     format_bytes,
@@ -19,5 +20,5 @@ from models._checks import (
     vector,
 )
 
-__all__ = ["SizeWarning", "array", "available_memory", "check_memory", "float_array", "format_bytes", "indices",
-           "integer", "is_int", "numeric", "real", "suggest", "vector"]
+__all__ = ["SizeWarning", "array", "available_memory", "boolean", "check_memory", "float_array", "format_bytes",
+           "indices", "integer", "is_int", "numeric", "real", "suggest", "vector"]

@@ -274,6 +274,14 @@ def test_damaged_api_input_is_a_clear_error(field, value, pattern):
         ocp.KeyframeProblem(**args)
 
 
+@pytest.mark.parametrize("make", [ocp.LBFGS, ocp.Ipopt], ids=["lbfgs", "ipopt"])
+def test_solver_booleans_refuse_strings(make):
+    for field in ("codegen", "verbose"):
+        with pytest.raises(TypeError, match=rf"\.{field} must be True or False, got str 'no'"):
+            make(**{field: "no"})
+    assert not make(codegen=np.bool_(False)).codegen  # a numpy bool is a bool
+
+
 def test_complex_or_string_controls_and_targets_are_refused():
     problem = ocp.KeyframeProblem(models.FreeParticles(2, 2), np.zeros((2, 2)), np.zeros((2, 2)), 4, 0.1,
                                   [ocp.StateKeyframe(4, x=np.ones((2, 2)))])

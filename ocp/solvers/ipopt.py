@@ -183,6 +183,8 @@ class Ipopt(AbstractSolver):
 
     def __post_init__(self):
         _checks.integer("Ipopt.max_iter", self.max_iter, minimum=0)
+        _checks.boolean("Ipopt.codegen", self.codegen)
+        _checks.boolean("Ipopt.verbose", self.verbose)
         _checks.real("Ipopt.tol", self.tol, positive=True)
         _checks.integer("Ipopt.history_length", self.history_length, minimum=1)
         _checks.integer("Ipopt.print_level", self.print_level, minimum=0, maximum=12)

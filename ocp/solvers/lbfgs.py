@@ -123,6 +123,8 @@ class LBFGS(AbstractSolver):
 
     def __post_init__(self):
         _checks.integer("LBFGS.max_iter", self.max_iter, minimum=0)
+        _checks.boolean("LBFGS.codegen", self.codegen)
+        _checks.boolean("LBFGS.verbose", self.verbose)
         _checks.integer("LBFGS.history_length", self.history_length, minimum=1)
         _checks.real("LBFGS.gtol", self.gtol, nonnegative=True)
         _checks.real("LBFGS.ftol", self.ftol, nonnegative=True)
