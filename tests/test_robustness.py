@@ -428,6 +428,25 @@ def test_packed_keyframes_keep_the_generated_code_small():
     assert sizes[100] < 2.5 * sizes[10], sizes
 
 
+def test_generated_code_too_large_to_compile_falls_back_and_large_code_warns(monkeypatch, tmp_path):
+    from ocp.codegen import compile as compile_module
+
+    problem = _many_keyframes(3)
+    size = len(ocp.codegen.generate_source(problem))
+    monkeypatch.setattr(compile_module, "SOURCE_FALLBACK_BYTES", size - 1)
+    with pytest.warns(ocp.CodegenWarning, match=r"the generated C is .* MB, more than .*virtual machine"):
+        fallen = problem.compile(cache_dir=tmp_path)
+    assert not fallen.compile_info.compiled
+    u = np.full(problem.n_controls, 0.1)
+    assert fallen.objective(u) == problem.objective(u)
+    monkeypatch.setattr(compile_module, "SOURCE_FALLBACK_BYTES", 1 << 30)
+    monkeypatch.setattr(compile_module, "SOURCE_WARN_BYTES", size - 1)
+    with pytest.warns(ocp.CodegenWarning, match=r"compiling it may take minutes"):
+        compiled = problem.compile(cache_dir=tmp_path)
+    assert compiled.compile_info.compiled
+    assert compiled.objective(u) == pytest.approx(problem.objective(u), rel=1e-14)
+
+
 # ---------------------------------------------------------------------------- IPOPT's set-up
 def _slow_build_problem():
     flock = models.Flock(10, seed=1)

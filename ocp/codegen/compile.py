@@ -47,6 +47,10 @@ _UNSUPPORTED = re.compile(r"^\s*#error\s+(.*)$", re.MULTILINE)  # CasADi's marke
 # Another process may replace the library between our build and our load (it
 # built the same entry at the same moment): try loading this many times, waiting
 # _LOAD_BACKOFF * attempt seconds between tries.
+#: Generated C larger than this warns that gcc may take minutes (668 KB took 83 s at -O3, 1.2 MB 226 s:
+#: benchmarks/README.md); larger than SOURCE_FALLBACK_BYTES is not compiled (the VM evaluates it).
+SOURCE_WARN_BYTES = 1 << 20
+SOURCE_FALLBACK_BYTES = 4 << 20
 _LOAD_ATTEMPTS = 5
 _LOAD_BACKOFF = 0.05  # [s]
 
@@ -198,6 +202,16 @@ def compile_problem(problem: KeyframeProblem, *, compiler=None, flags=None, cach
                                               time_generate=time_generate),
                          ". For a cloth, use linear_solver='ldl' or 'qr', which can be generated.")
 
+    size = len(source)
+    if size > SOURCE_FALLBACK_BYTES:
+        reason = (f"the generated C is {size / 2**20:.1f} MB, more than {SOURCE_FALLBACK_BYTES / 2**20:.0f} MB, "
+                  "which gcc would take a very long time to compile")
+        return _fallback(problem, CompileInfo(compiled=False, flags=flags, reason=reason, time_generate=time_generate),
+                         ". Keyframes of one structure are packed into one term; many keyframes of different "
+                         "structures, or codegen=False, avoid this.")
+    if size > SOURCE_WARN_BYTES:
+        warnings.warn(f"the generated C is {size / 2**20:.1f} MB; compiling it may take minutes (once: the "
+                      "library is cached)", CodegenWarning, stacklevel=2)
     folder, persistent = cache.usable_dir(cache_dir)
     key = cache.make_key(source, cache.compiler_identity(tuple(argv)), flags, cache.cpu_identity())
     loaded = _lookup_or_build(cache.Entry(folder, key), source, argv, flags, repr(problem))
