@@ -19,6 +19,10 @@ from .integrators import symplectic_euler
 
 __all__ = ["FreeParticles"]
 
+# Memory of building the model's step Function and a problem on it, per coordinate of a particle
+# (~10 KB: 197 MB for 10,000 particles in 2-D, measured).
+_BYTES_PER_COORDINATE = 10_000
+
 
 @dataclass(frozen=True, eq=False)
 class FreeParticles:
@@ -46,6 +50,8 @@ class FreeParticles:
         d = _checks.integer("dim", self.dim, minimum=1)
         if d > 3:
             raise ValueError(f"dim must be 1, 2 or 3, got {d}")
+        _checks.check_memory(f"FreeParticles(n_particles={n}, dim={d})", n * d * _BYTES_PER_COORDINATE,
+                             "use fewer particles")
         object.__setattr__(self, "masses", _checks.float_array("mass", self.mass, (n,), positive=True))
         g = np.zeros(d) if self.gravity is None else _checks.vector("gravity", self.gravity, d)
         object.__setattr__(self, "_g", g)

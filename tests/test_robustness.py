@@ -162,6 +162,11 @@ def test_fractional_pinned_indices_are_refused_not_truncated():
     assert s.model.pinned.tolist() == [0, 2]
 
 
+def test_huge_free_particle_counts_are_refused_before_anything_is_built():
+    with pytest.raises(ValueError, match=r"FreeParticles\(n_particles=100000000, dim=2\) needs about 1\.8 TB"):
+        models.FreeParticles(10**8, 2)
+
+
 def test_a_huge_cloth_is_refused_before_anything_is_allocated():
     _error(_with(CLOTH, "rows = 3\ncols = 3", "rows = 100000\ncols = 100000"),
            r"Cloth.grid\(rows=100000, cols=100000\) needs about .* TB of memory", r"fewer rows and cols")
