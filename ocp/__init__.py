@@ -39,7 +39,7 @@ from . import codegen, export, plotting, scenario  # noqa: E402
 from .adjoint import adjoint_gradient  # noqa: E402
 from .coarse_to_fine import CoarseToFine, solve_coarse_to_fine, transfer_controls  # noqa: E402
 from .controls import ControlMap, PerParticleForces, SharedForce, SplineForces, SubsetForces  # noqa: E402
-from .errors import CodegenWarning, CompileError, DivergenceError, StabilityWarning  # noqa: E402
+from .errors import CodegenWarning, CompileError, DivergenceError, SizeWarning, StabilityWarning  # noqa: E402
 from .export import export_result  # noqa: E402
 from .keyframes import CenterOfMassKeyframe, Keyframe, StateKeyframe  # noqa: E402
 from .problem import KeyframeProblem, ProblemFunctions  # noqa: E402
@@ -70,6 +70,7 @@ __all__ = [
     "Scenario",
     "ShapeKeyframe",
     "SharedForce",
+    "SizeWarning",
     "Solution",
     "SplineForces",
     "StabilityWarning",

@@ -7,7 +7,9 @@ to stdout, progress and warnings to stderr.
 from __future__ import annotations
 
 import contextlib
+import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -15,7 +17,7 @@ import numpy as np
 
 from .. import codegen, plotting
 from .._checks import suggest
-from .._files import safe_name
+from .._files import check_regular_file, clean_stale_temporaries, safe_name
 from ..export import export_plan, export_result
 from ..results import Result, load_result, save_result
 from ..scenario import carry_controls, load_scenario, scenario_from_text
@@ -33,7 +35,7 @@ EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 def cmd_run(args) -> int:
     """``run SCENARIO``: solve, save result.npz, write pictures."""
     scenario = _load(args)
-    out = _out_dir(args, scenario)
+    out = _prepare_out(_out_dir(args, scenario))
     result_path = out / "result.npz"
     solver_name = args.solver or scenario.solver_name
     u0, stopped = _run_stages(args, scenario, solver_name, out)
@@ -45,6 +47,7 @@ def cmd_run(args) -> int:
         return EXIT_INTERRUPTED
     session = _session(args, scenario, solver_name, result_path)
     result, interrupted = session.run(u0)
+    result_path = session.result_path
     pictures = _pictures_or_not(args, session, scenario, result, out, "result")
     _report(result, result_path, pictures, scenario.problem)
     return EXIT_INTERRUPTED if interrupted else EXIT_OK
@@ -57,7 +60,7 @@ def cmd_resume(args) -> int:
     field validated); then only its stored scenario text is run again, through the
     same loader as a scenario file (so its solver options pass the IPOPT allow-list).
     """
-    source = Path(args.result)
+    source = _result_source(args.result)
     if source.suffix == ".toml":
         raise ValueError(f"resume continues a saved result (result.npz or its folder), and {source} is a "
                          f"scenario: solve it with `keyframe run {source}`")
@@ -69,6 +72,7 @@ def cmd_resume(args) -> int:
     solver_name = args.solver or previous.solver or scenario.solver_name
     out = Path(args.out) if args.out else source.parent
     result_path = out / "result.npz" if args.out else source.with_suffix(".npz")
+    _prepare_out(out)
     if not args.quiet:
         origin = (previous.scenario or {}).get("path") or "no file (made from text)"
         say(f"resuming {source}: scenario {scenario.name!r} (originally from {origin}; run again from the "
@@ -77,6 +81,7 @@ def cmd_resume(args) -> int:
             f"solver {solver_name}", file=sys.stderr)
     session = _session(args, scenario, solver_name, result_path, previous=previous)
     result, interrupted = session.run(u0)
+    result_path = session.result_path
     pictures = _pictures_or_not(args, session, scenario, result, out, result_path.stem)
     _report(result, result_path, pictures, scenario.problem)
     return EXIT_INTERRUPTED if interrupted else EXIT_OK
@@ -85,25 +90,29 @@ def cmd_resume(args) -> int:
 def cmd_compare(args) -> int:
     """``compare SCENARIO``: solve with each solver, print a table, plot the convergence."""
     scenario = _load(args)
-    out = _out_dir(args, scenario) / "compare"
+    out = _prepare_out(_out_dir(args, scenario) / "compare")
     names = args.solvers.split(",") if args.solvers else available_solvers()
     for name in names:
         if name not in SOLVERS:
             raise ValueError(f"unknown solver {name!r}{suggest(name, SOLVERS)}")
-    results, interrupted = {}, False
+    results, paths, interrupted = {}, {}, False
     for name in names:
-        result, interrupted = _session(args, scenario, name, out / f"{name}.npz", label=name).run()
-        results[name] = result
+        session = _session(args, scenario, name, out / f"{name}.npz", label=name)
+        result, interrupted = session.run()
+        results[name], paths[name] = result, session.result_path
         if interrupted:
             warn(f"interrupted during {name}; comparing the solvers run so far")
             break
     say(_table(results))
     if results:
         path = out / "convergence.png"
-        plotting.plot_convergence(results, path)
-        say(f"convergence plot: {path}")
+        try:
+            plotting.plot_convergence(results, path)
+            say(f"convergence plot: {path}")
+        except OSError as exc:
+            warn(f"convergence plot not written ({exc.strerror or exc})")
         for name in results:
-            say(f"result ({name}): {out / f'{name}.npz'}")
+            say(f"result ({name}): {paths[name]}")
     return EXIT_INTERRUPTED if interrupted else EXIT_OK
 
 
@@ -112,6 +121,7 @@ def cmd_simulate(args) -> int:
     source = Path(args.source)
     u, origin = None, "no control"
     if source.suffix == ".npz" or source.is_dir():
+        source = _result_source(source)
         if args.controls:
             raise ValueError("give either a result file or a scenario with --controls, not both")
         saved = load_result(source)
@@ -124,7 +134,7 @@ def cmd_simulate(args) -> int:
             origin = f"the controls of {args.controls}"
     if u is not None:
         u = _check_controls(scenario, u, origin)
-    out = _out_dir(args, scenario)
+    out = _prepare_out(_out_dir(args, scenario))
     t = time.perf_counter()
     result = Result.from_controls(scenario.problem, u, status="SIMULATED", **provenance(scenario))
     wall = time.perf_counter() - t
@@ -144,7 +154,7 @@ def cmd_simulate(args) -> int:
 
 def cmd_export(args) -> int:
     """``export RESULT --format F``: write the trajectory for animation packages."""
-    source = Path(args.result)
+    source = _result_source(args.result)
     result = load_saved(source)
     base = source if source.is_dir() else source.parent
     out = Path(args.out) if args.out else base / "export"
@@ -177,11 +187,11 @@ def cmd_codegen(args) -> int:
 
 # ---------------------------------------------------------------------------- helpers
 def load_saved(path) -> Result:
-    """:func:`ocp.load_result`, refusing a scenario file in one line with the fix."""
+    """:func:`ocp.load_result`, refusing a scenario file, a FIFO or a device in one line with the fix."""
     if Path(path).suffix == ".toml":
         raise ValueError(f"{path} is a scenario, not a saved result (result.npz or its folder): solve it "
                          f"first with `keyframe run {path}`")
-    return load_result(path)
+    return load_result(_result_source(path))
 
 
 def _load(args):
@@ -205,6 +215,43 @@ def _out_dir(args, scenario) -> Path:
     if args.out:
         return Path(args.out)
     return Path("out") / safe_name(f"{scenario.name}-smoke" if scenario.smoke else scenario.name)
+
+
+def _prepare_out(out: Path) -> Path:
+    """Make sure the output folder exists and can be written, before any solve (ValueError if not).
+
+    Also removes the temporaries that killed runs (``kill -9``) left in it.
+    """
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise ValueError(f"the output path {str(out)!r} exists and is not a folder; choose another --out") from None
+    except OSError as exc:
+        raise ValueError(f"cannot create the output folder {str(out)!r}: {exc.strerror or exc}; "
+                         "choose another --out (or a shorter scenario name)") from None
+    if not out.is_dir():
+        raise ValueError(f"the output path {str(out)!r} is not a folder; choose another --out")
+    try:
+        fd, probe = tempfile.mkstemp(dir=out, prefix=".keyframe-write-test.")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ValueError(f"the output folder {str(out)!r} is not writable ({exc.strerror or exc}); choose "
+                         "another --out or fix its permissions") from None
+    clean_stale_temporaries(out)
+    return out
+
+
+def _result_source(path) -> Path:
+    """A result path as given: a folder (its result.npz is read) or a regular file, never a FIFO or device."""
+    path = Path(path)
+    if path.is_dir():
+        check_regular_file(path / "result.npz", "result file")
+        return path
+    if path.exists() or path.is_symlink():
+        check_regular_file(path, "result file")
+    return path
 
 
 def _session(args, scenario, solver_name: str, result_path: Path, **options) -> SolveSession:
@@ -280,15 +327,23 @@ def _pictures(scenario, result: Result, out: Path, stem: str, *, convergence: bo
     if not quiet:
         say("writing pictures (animation, storyboard, plots; Ctrl-C skips them) ...", file=sys.stderr)
     with contextlib.suppress(KeyboardInterrupt):
-        pictures = plotting.save_pictures(scenario.problem, result, out, stem, fps=scenario.output.fps,
-                                      steps_per_frame=scenario.output.steps_per_frame,
-                                      faces=scenario.faces, convergence=convergence,
-                                      obstacles=getattr(scenario.model, "obstacles", ()))
+        try:
+            pictures = _save_pictures(scenario, result, out, stem, convergence=convergence)
+        except OSError as exc:
+            warn(f"pictures not written ({exc.strerror or exc}); the result is saved")
+            return {}
         if not quiet:
             say(f"pictures written in {time.perf_counter() - t:.1f} s", file=sys.stderr)
         return pictures
     warn("pictures skipped (interrupted)")
     return {}
+
+
+def _save_pictures(scenario, result: Result, out: Path, stem: str, *, convergence: bool) -> dict:
+    return plotting.save_pictures(scenario.problem, result, out, stem, fps=scenario.output.fps,
+                                  steps_per_frame=scenario.output.steps_per_frame,
+                                  faces=scenario.faces, convergence=convergence,
+                                  obstacles=getattr(scenario.model, "obstacles", ()))
 
 
 # ---------------------------------------------------------------------------- printing
@@ -306,7 +361,14 @@ def _report(result: Result, path: Path, pictures: dict, problem=None) -> None:
     say(_status_line(result))
     if problem is not None and len(result.keyframe_errors):
         say(_keyframe_line(problem, result.keyframe_errors))
+    message = (result.stats or {}).get("message")
+    if result.status in _EXPLAINED and message:
+        say(f"  {message}")  # e.g. where the rollout diverged
     _paths(path, pictures)
+
+
+# Statuses whose solver message is printed under the status line.
+_EXPLAINED = ("NONFINITE", "FAILED", "LINE_SEARCH_FAILED")
 
 
 def _keyframe_line(problem, errors) -> str:

@@ -41,6 +41,7 @@ from ..solution import Solution, Status
 from ..transcription import NLP, TRANSCRIPTIONS, transcribe
 from .base import AbstractSolver, renamed_field, stopping_status
 from .ipopt_options import check_options
+from .ipopt_setup import build_interruptibly, check_build_cost, iteration_count
 from .tracking import Tracker
 
 __all__ = ["Ipopt"]
@@ -185,6 +186,8 @@ class Ipopt(AbstractSolver):
 
     def __post_init__(self):
         _checks.integer("Ipopt.max_iter", self.max_iter, minimum=0)
+        _checks.boolean("Ipopt.codegen", self.codegen)
+        _checks.boolean("Ipopt.verbose", self.verbose)
         _checks.real("Ipopt.tol", self.tol, positive=True)
         _checks.integer("Ipopt.history_length", self.history_length, minimum=1)
         _checks.integer("Ipopt.print_level", self.print_level, minimum=0, maximum=12)
@@ -247,11 +250,18 @@ class Ipopt(AbstractSolver):
         opts["iteration_callback"] = on_iteration
         if self.time_limit is not None:
             tracker.time_limit = self.time_limit * TIME_LIMIT_FACTOR + TIME_LIMIT_SLACK
-        try:
-            solver = ca.nlpsol(f"keyframe_ipopt_{nlp.name}", "ipopt", nlp.nlp, opts)
-        except RuntimeError as exc:
-            raise ValueError(f"IPOPT rejected its options: {exc}") from None
+        if self.hessian_approximation == "exact":
+            check_build_cost(problem)
+        solver, stop = build_interruptibly(lambda: ca.nlpsol(f"keyframe_ipopt_{nlp.name}", "ipopt", nlp.nlp, opts),
+                              self.time_limit)
         t_setup = time.perf_counter() - t_setup
+        if stop is not None:
+            hint = ("; the exact Hessian of multiple shooting is costly for this problem: try "
+                    "hessian='limited-memory' or transcription='single_shooting'"
+                    if self.hessian_approximation == "exact" else "")
+            message = f"stopped after {t_setup:.1f} s while IPOPT built the NLP, before any iteration{hint}"
+            return tracker.solution(stop, 0, u0, {"message": message, "time_setup": t_setup,
+                                                  "transcription": nlp.name, "iter_count": 0})
         args = {"x0": nlp.x0, "p": problem.parameters, "lbx": nlp.lbx, "ubx": nlp.ubx}
         if nlp.n_g:
             args["lbg"], args["ubg"] = nlp.lbg, nlp.ubg
@@ -263,7 +273,8 @@ class Ipopt(AbstractSolver):
         status = on_iteration.stop or _STATUS.get(ret, fallback)
         _keep_final_point(tracker, problem, u_final, status)
         stats = self._collect_stats(ipopt_stats, nlp, res, error, t_setup)
-        return tracker.solution(status, ipopt_stats.get("iter_count", len(tracker.history) - 1), u_final, stats)
+        stats["iter_count"] = iterations = iteration_count(ipopt_stats, len(tracker.history))
+        return tracker.solution(status, iterations, u_final, stats)
 
     def _solve_with_interrupts(self, solver, args: dict, on_iteration: _IterationCallback):
         """Run IPOPT; returns (its result or None, the text of an evaluation error that stopped it or None).
