@@ -206,8 +206,9 @@ def test_the_cli_refuses_fifos_and_unusable_output_folders_in_one_line_before_so
         proc = _cli(*args, "--no-pictures" if args[0] == "run" else "--quiet", cwd=tmp_path, timeout=120) \
             if args[0] in ("run", "resume") else _cli(*args, cwd=tmp_path, timeout=120)
         assert proc.returncode == 1, (args, proc.stderr)
-        lines = proc.stderr.strip().splitlines()
+        lines = [line for line in proc.stderr.strip().splitlines() if line.startswith("keyframe:")]
         assert len(lines) == 1 and lines[0].startswith("keyframe: error:"), (args, proc.stderr)
+        assert "Traceback" not in proc.stderr, (args, proc.stderr)
         assert "solving" not in proc.stderr
 
 

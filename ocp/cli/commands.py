@@ -359,11 +359,11 @@ def _status_line(result: Result) -> str:
 
 def _report(result: Result, path: Path, pictures: dict, problem=None) -> None:
     say(_status_line(result))
-    if problem is not None and len(result.keyframe_errors):
-        say(_keyframe_line(problem, result.keyframe_errors))
     message = (result.stats or {}).get("message")
     if result.status in _EXPLAINED and message:
         say(f"  {message}")  # e.g. where the rollout diverged
+    if problem is not None and len(result.keyframe_errors):
+        say(_keyframe_line(problem, result.keyframe_errors))
     _paths(path, pictures)
 
 
