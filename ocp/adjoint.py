@@ -33,7 +33,7 @@ import numpy as np
 
 from .objective import applied_forces, objective_of_states
 
-__all__ = ["adjoint_gradient", "reverse_sweep"]
+__all__ = ["adjoint_gradient", "reverse_sweep", "segment_reverse"]
 
 
 # ---------------------------------------------------------------------------- the sweep the solvers run
@@ -89,6 +89,28 @@ def reverse_sweep(step: ca.Function, n_steps: int, base: int, names: tuple) -> c
             vjp, n_state, n_force, Qb[b].size2(), "rollout_adjoint_tail")
         lam, adj_u[b] = block(q_prev, Qb[b], Ub[b], Ab[b], lam)
     return ca.Function("adj1_rollout", [q0, U, Q, A], [lam, ca.horzcat(*adj_u)], *names)
+
+
+def segment_reverse(step: ca.Function, length: int, base: int, names: tuple) -> ca.Function:
+    """The reverse derivative of one checkpointed segment, recomputing its states.
+
+    ``adj1_segment_L(q_a (n_state,), U (n_force, L), q_b, adj_q_b) -> (adj_q_a, adj_U)``
+    for the segment q_a -> q_b of L steps (:func:`ocp.rollout.checkpointed_states`).
+    Only q_a was stored by the forward sweep: the L states of the segment are
+    recomputed here by the same ``mapaccum`` as the forward sweep (so they are
+    the very same numbers), then :func:`reverse_sweep` runs over them with
+    the seed adj_q_b at the segment's end and zero seeds inside it (the
+    objective only reads states at segment boundaries). So a backward sweep
+    holds one segment's states at a time: two-level checkpointing.
+    """
+    n_state, n_force = step.nnz_in(0), step.nnz_in(1)
+    q_a, U = ca.MX.sym("q_a", n_state), ca.MX.sym("U", n_force, length)
+    q_b, adj_b = ca.MX.sym("q_b", n_state), ca.MX.sym("adj_q_b", n_state)
+    states = step.mapaccum("segment_recompute", length, {"base": base})(q_a, U)
+    seeds = adj_b if length == 1 else ca.horzcat(ca.MX.zeros(n_state, length - 1), adj_b)
+    sweep = reverse_sweep(step, length, base, (["q0", "U", "out_Q", "adj_Q"], ["adj_q0", "adj_U"]))
+    adj_a, adj_U = sweep(q_a, U, states, seeds)
+    return ca.Function(f"adj1_segment_{length}", [q_a, U, q_b, adj_b], [adj_a, adj_U], *names)
 
 
 # ---------------------------------------------------------------------------- the reference

@@ -27,11 +27,21 @@ import numpy as np
 from models import ParticleModel, pack_state, unpack_state
 
 from . import _checks
+from ._buffers import BufferedFunction
 from .controls import ControlMap, PerParticleForces
 from .errors import DivergenceError, StabilityWarning
 from .keyframes import Keyframe
 from .objective import ParameterLayout, applied_forces, keyframe_costs, objective_of_states
-from .rollout import build_rollout, check_step, single_output
+from .rollout import (
+    StoredColumns,
+    build_rollout,
+    check_step,
+    checkpoint_setting,
+    checkpointed_states,
+    segment_bounds,
+    segments_wanted,
+    single_output,
+)
 from .trajectory import Trajectory
 
 __all__ = ["KeyframeProblem", "ProblemFunctions"]
@@ -80,6 +90,16 @@ class KeyframeProblem:
         on the force of every particle i at every step n (see
         ``ControlMap.force_vectors``). Only :class:`ocp.Ipopt` imposes it;
         :class:`ocp.LBFGS` refuses such a problem.
+    checkpoints : how the gradient's forward sweep keeps states. None or 0: every
+        state q_0 … q_N (the stored sweep). K >= 1: only ~K states, at the ends
+        of K segments of ~N/K steps (split further at keyframe steps); the
+        backward sweep recomputes one segment at a time (two-level
+        checkpointing, :func:`ocp.rollout.checkpointed_states`): the same
+        gradient to round-off, at the cost of one more forward sweep. "auto"
+        (default): the stored sweep unless its work vector would exceed
+        ``memory_budget``, then K = ⌈√N⌉.
+    memory_budget : bytes the gradient may use for "auto" (default a quarter
+        of the machine's RAM).
 
     Attributes
     ----------
@@ -92,6 +112,7 @@ class KeyframeProblem:
     graph : the interpreted :class:`ProblemFunctions`.
     functions : the :class:`ProblemFunctions` that evaluate (``graph``, or compiled C).
     compile_info : ``functions.compile_info`` (None unless from ``compile()``).
+    segments : the checkpointed segment boundaries [0, b_1, …, N], or None for the stored sweep.
 
     A problem is immutable: ``replace()`` gives a changed copy, ``compile()`` a
     copy evaluating through generated C.
@@ -99,7 +120,8 @@ class KeyframeProblem:
 
     def __init__(self, model, x0, v0, n_steps: int, dt: float, keyframes: Sequence[Keyframe],
                  alpha: float = 1e-3, u_bounds=None, controls: ControlMap | None = None,
-                 base: int = 10, force_limit: float | None = None):
+                 base: int = 10, force_limit: float | None = None, checkpoints="auto",
+                 memory_budget: float | None = None):
         if not isinstance(model, ParticleModel):
             missing = [a for a in ("n_particles", "dim", "masses", "n_state", "step_function")
                        if not hasattr(model, a)]
@@ -140,6 +162,7 @@ class KeyframeProblem:
                                            [kf.weight for kf in keyframes], targets)
         self.exogenous = _exogenous_forces(model, self.n_steps, self.dt)
         _warn_if_unstable(model, self.dt)
+        self.checkpoints, self.memory_budget = checkpoint_setting(checkpoints, memory_budget, self.n_steps)
         self._build()
         self._frozen = True
 
@@ -161,14 +184,23 @@ class KeyframeProblem:
         q0 = p[self.layout.q0]
         Q_all = ca.horzcat(q0, self.rollout(q0, applied_forces(self, u)))
         phi = objective_of_states(self, Q_all, u, p)
+        self.segments = None
+        objective_gradient = ca.Function("objective_gradient", [u, p], [phi, ca.gradient(phi, u)],
+                                         ["u", "p"], ["phi", "grad"])
+        n_segments = segments_wanted(self.checkpoints, self.memory_budget, objective_gradient, N)
+        if n_segments:
+            self.segments = segment_bounds(N, n_segments, [kf.step for kf in self.keyframes])
+            states = checkpointed_states(self.step_function, q0, applied_forces(self, u), self.segments, self.base)
+            phi = objective_of_states(self, StoredColumns(states), u, p)
+            objective_gradient = ca.Function("objective_gradient", [u, p], [phi, ca.gradient(phi, u)],
+                                             ["u", "p"], ["phi", "grad"])
         Qs = ca.MX.sym("Q", model.n_state, N + 1)
         counts = ca.DM([kf.count(model) for kf in self.keyframes])
         errors = ca.sqrt(keyframe_costs(Qs, p, self.layout, self.keyframes, model) / counts)
         self.graph = ProblemFunctions(
             simulate=ca.Function("simulate", [u, p], [Q_all], ["u", "p"], ["Q"]),
             objective=ca.Function("objective", [u, p], [phi], ["u", "p"], ["phi"]),
-            objective_gradient=ca.Function("objective_gradient", [u, p], [phi, ca.gradient(phi, u)],
-                                           ["u", "p"], ["phi", "grad"]),
+            objective_gradient=objective_gradient,
             keyframe_errors=ca.Function("keyframe_errors", [Qs, p], [errors], ["Q", "p"], ["errors"]))
         self.functions = self.graph
 
@@ -225,18 +257,41 @@ class KeyframeProblem:
         return g.reshape(np.shape(u)) if np.ndim(u) > 1 else g
 
     # ------------------------------------------------------------------ evaluation
+    def _call(self, name: str) -> BufferedFunction:
+        """The zero-copy caller of ``functions.<name>``, made once per Function and reused.
+
+        Kept in a dict shared by copies of the problem (``with_functions``),
+        keyed by the Function it wraps, so a copy with other functions gets its own.
+        Safe to use from several threads (see :mod:`ocp._buffers`).
+        """
+        fn = getattr(self.functions, name)
+        calls = self.__dict__.get("_calls")
+        if calls is None:
+            calls = {}
+            object.__setattr__(self, "_calls", calls)
+        call = calls.get((name, id(fn)))
+        if call is None or call.fn is not fn:
+            call = calls[(name, id(fn))] = BufferedFunction(fn)
+        return call
+
+    def _states(self, u) -> np.ndarray:
+        """(N+1, n_state) states q_0 … q_N in a fresh array (the simulate Function's output, no copy)."""
+        (Q,) = self._call("simulate")(self.flat_u(u), self.parameters)
+        return Q.reshape(self.n_steps + 1, self.model.n_state)
+
     def simulate(self, u=None, check: bool = True) -> Trajectory:
         """Roll out q_0 … q_N under controls u (zeros if None).
 
         With ``check`` a rollout that becomes NaN or inf raises
-        :class:`ocp.DivergenceError` naming the first bad step.
+        :class:`ocp.DivergenceError` naming the first bad step. ``x`` and ``v``
+        of the result are views into one fresh (N+1, n_state) array.
         """
-        Q = np.asarray(self.functions.simulate(self.flat_u(u), self.parameters)).T
+        Q = self._states(u)
         error = _divergence(Q, self.model, self.dt) if check else None
         if error is not None:
             raise error
         x, v = unpack_state(Q, self.model.n_particles, self.model.dim)
-        return Trajectory(x.copy(), v.copy(), self.dt)
+        return Trajectory(x, v, self.dt)
 
     def first_nonfinite_step(self, u) -> int | None:
         """The first step n whose state is NaN or inf under u, or None if the rollout is finite."""
@@ -248,21 +303,24 @@ class KeyframeProblem:
 
     def objective(self, u) -> float:
         """φ(u) (float)."""
-        return float(self.functions.objective(self.flat_u(u), self.parameters))
+        return float(self._call("objective")(self.flat_u(u), self.parameters)[0][0])
 
     def gradient(self, u) -> np.ndarray:
         """dφ/du by reverse-mode AD (the adjoint method), shaped like u."""
         return self.objective_and_gradient(u)[1]
 
     def objective_and_gradient(self, u) -> tuple[float, np.ndarray]:
-        """(φ(u), dφ/du) in one forward and one backward sweep; gradient shaped like u."""
-        f, g = self.functions.objective_gradient(self.flat_u(u), self.parameters)
-        return float(f), self._like(np.asarray(g).ravel(), u)
+        """(φ(u), dφ/du) in one forward and one backward sweep; gradient shaped like u.
+
+        Zero-copy: u is read in place and dφ/du written straight into the returned array.
+        """
+        f, g = self._call("objective_gradient")(self.flat_u(u), self.parameters)
+        return float(f[0]), self._like(g, u)
 
     def keyframe_errors(self, u=None, trajectory: Trajectory | None = None) -> np.ndarray:
         """(K,) RMS error √(c_k / m_k) of each keyframe [m or m/s]."""
-        traj = self.simulate(u) if trajectory is None else trajectory
-        return np.asarray(self.functions.keyframe_errors(traj.q.T, self.parameters)).ravel()
+        Q = self._states(u) if trajectory is None else trajectory.q      # (N+1, n_state): Q column-major
+        return self._call("keyframe_errors")(Q, self.parameters)[0]
 
     def compile(self, **options) -> KeyframeProblem:
         """This problem with its functions evaluated by generated, compiled C.
@@ -281,7 +339,8 @@ class KeyframeProblem:
                     keyframes=self.keyframes, alpha=self.alpha,
                     u_bounds=None if self.u_bounds is None else (self.u_bounds[0].reshape(self.u_shape),
                                                                   self.u_bounds[1].reshape(self.u_shape)),
-                    controls=self.controls, base=self.base, force_limit=self.force_limit)
+                    controls=self.controls, base=self.base, force_limit=self.force_limit,
+                    checkpoints=self.checkpoints, memory_budget=self.memory_budget)
         unknown = set(changes) - set(args)
         if unknown:
             key = sorted(unknown)[0]

@@ -17,11 +17,16 @@ correct, just not tuned.
 
 from __future__ import annotations
 
+import os
+
 import casadi as ca
+import numpy as np
 
-from .adjoint import reverse_sweep
+from . import _checks
+from .adjoint import reverse_sweep, segment_reverse
 
-__all__ = ["build_rollout", "check_step", "single_output"]
+__all__ = ["StoredColumns", "build_rollout", "build_segment", "check_step", "checkpoint_setting",
+           "checkpointed_states", "segment_bounds", "segments_wanted", "single_output"]
 
 
 def check_step(step: ca.Function, n_state: int, n_force: int) -> None:
@@ -64,3 +69,90 @@ def build_rollout(step: ca.Function, n_steps: int, base: int = 10) -> ca.Functio
     q0, U = ca.MX.sym(i0, n_state), ca.MX.sym(i1, n_force, n_steps)
     return ca.Function("rollout", [q0, U], [forward(q0, U)], [i0, i1], [o0],
                        {"never_inline": True, "cache": {"adj1_rollout": reverse_sweep(step, n_steps, base, names)}})
+
+
+# ---------------------------------------------------------------------------- checkpointed rollout
+def segment_bounds(n_steps: int, checkpoints: int, keep=()) -> list[int]:
+    """Segment boundaries 0 = b_0 < b_1 < … = N: ``checkpoints`` segments of ~N/K steps,
+    split further at every step in ``keep`` (the keyframe steps, so the objective
+    reads only stored states)."""
+    length = -(-n_steps // checkpoints)
+    return sorted(set(range(0, n_steps, length)) | {int(s) for s in keep if 0 < s < n_steps} | {n_steps})
+
+
+def build_segment(step: ca.Function, length: int, base: int = 10) -> ca.Function:
+    """``segment_L(q_a (n_state,), U (n_force, L)) -> q_b (n_state,)``: L steps, only the last state out.
+
+    Its reverse derivative (CasADi ``cache`` option, ``adj1_segment_L``) is
+    :func:`ocp.adjoint.segment_reverse`, which recomputes the L states.
+    """
+    step = single_output(step)
+    n_state, n_force = step.nnz_in(0), step.nnz_in(1)
+    q_a, U = ca.MX.sym("q_a", n_state), ca.MX.sym("U", n_force, length)
+    states = step.mapaccum("segment_forward", length, {"base": base})(q_a, U)
+    names = (["q_a", "U", "out_q_b", "adj_q_b"], ["adj_q_a", "adj_U"])
+    name = f"segment_{length}"
+    return ca.Function(name, [q_a, U], [states[:, -1]], ["q_a", "U"], ["q_b"],
+                       {"never_inline": True,
+                        "cache": {f"adj1_{name}": segment_reverse(step, length, base, names)}})
+
+
+def checkpointed_states(step: ca.Function, q0, U, bounds: list[int], base: int = 10) -> dict:
+    """The states at the segment boundaries, {b_k: q_{b_k} (MX)}, from a chain of segment calls.
+
+    U : MX (n_force, N), column n acting at step n. Only these K+1 states are
+    stored by the forward sweep; each backward segment recomputes its own.
+    """
+    segments: dict[int, ca.Function] = {}
+    pieces = ca.horzsplit(U, bounds)
+    states, q = {bounds[0]: q0}, q0
+    for a, b, Uk in zip(bounds[:-1], bounds[1:], pieces):
+        if b - a not in segments:
+            segments[b - a] = build_segment(step, b - a, base)
+        q = states[b] = segments[b - a](q, Uk)
+    return states
+
+
+class StoredColumns:
+    """Q_all[:, n] for the stored states {n: q_n} of a checkpointed sweep (what keyframe costs read)."""
+
+    def __init__(self, states: dict):
+        self.states = states
+
+    def __getitem__(self, key):
+        rows, n = key
+        if rows != slice(None) or n not in self.states:
+            raise IndexError(f"only whole stored states q_n, n in {sorted(self.states)}, can be read")
+        return self.states[n]
+
+
+def checkpoint_setting(checkpoints, memory_budget, n_steps: int):
+    """Validated (checkpoints, memory_budget): checkpoints None, "auto" or an int in 0..N."""
+    if memory_budget is None:
+        memory_budget = _default_memory_budget()
+    memory_budget = _checks.real("memory_budget", memory_budget, positive=True)
+    if checkpoints is None or (isinstance(checkpoints, str) and checkpoints == "auto"):
+        return checkpoints, memory_budget
+    if isinstance(checkpoints, str):
+        raise ValueError(f"checkpoints must be None, 'auto' or a number of segments 1..n_steps, got {checkpoints!r}")
+    k = _checks.integer("checkpoints", checkpoints, minimum=0)
+    if k > n_steps:
+        raise ValueError(f"checkpoints = {k} exceeds n_steps = {n_steps}; give at most one segment per step")
+    return k, memory_budget
+
+
+def _default_memory_budget() -> float:
+    """A quarter of the machine's physical memory [bytes] (4 GiB where it cannot be read)."""
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") / 4
+    except (ValueError, OSError, AttributeError):
+        return 4.0 * 2**30
+
+
+def segments_wanted(checkpoints, budget: float, stored: ca.Function, n_steps: int) -> int:
+    """0 for the stored sweep, else the number of segments K of the checkpointed one."""
+    if checkpoints == "auto":
+        if 8.0 * stored.sz_w() <= budget:
+            return 0
+        return int(np.ceil(np.sqrt(n_steps)))
+    return int(checkpoints or 0)

@@ -15,44 +15,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._buffers import BufferedFunction
 from ..solution import Iterate, Solution, Status
 from .base import StopSolve
 from .progress import ProgressPrinter
 
-__all__ = ["BufferedCall", "Evaluation", "Iterate", "Tracker"]
-
-
-class BufferedCall:
-    """Call a CasADi Function (u, p) -> outputs through preallocated numpy buffers.
-
-    Passing numpy arrays to a Function converts every entry, which costs more
-    than a compiled gradient of a large cloth (see benchmarks/README.md);
-    ``Function.buffer`` reads and writes the arrays in place instead.
-    Returns the outputs as new arrays.
-    """
-
-    def __init__(self, fn, p):
-        self.fn = fn
-        self.u = np.zeros(fn.nnz_in(0))
-        self.p = np.array(p, dtype=float)
-        self.out = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
-        try:
-            self.buf, self.trigger = fn.buffer()
-            self.buf.set_arg(0, memoryview(self.u))
-            self.buf.set_arg(1, memoryview(self.p))
-            for i, o in enumerate(self.out):
-                self.buf.set_res(i, memoryview(o))
-        except (AttributeError, RuntimeError, NotImplementedError):
-            self.trigger = None
-
-    def __call__(self, u):
-        if self.trigger is None:
-            res = self.fn(u, self.p)
-            res = res if isinstance(res, (list, tuple)) else [res]
-            return [np.asarray(r, dtype=float).ravel() for r in res]
-        self.u[:] = u
-        self.trigger()
-        return [o.copy() for o in self.out]
+__all__ = ["Evaluation", "Iterate", "Tracker"]
 
 
 @dataclass(frozen=True)
@@ -93,7 +61,8 @@ class Tracker:
         self.problem = problem
         self.functions = problem.functions
         self.parameters = problem.parameters
-        self._objective_gradient = BufferedCall(self.functions.objective_gradient, self.parameters)
+        self._objective_gradient = BufferedFunction(self.functions.objective_gradient)
+        self._objective = BufferedFunction(self.functions.objective)
         self.time_limit = time_limit
         self.callbacks = ([ProgressPrinter(solver_name)] if verbose else []) + \
             ([callback] if callback is not None else [])
@@ -114,21 +83,26 @@ class Tracker:
 
     def objective(self, u) -> float:
         """φ(u), not counted or timed (for reporting, not for the optimiser)."""
-        return float(self.functions.objective(u, self.parameters))
+        return float(self._objective(u, self.parameters)[0][0])
 
     def evaluate(self, u):
-        """(φ(u), dφ/du, finite): one counted, timed evaluation through the buffered Function."""
+        """(φ(u), dφ/du, finite): one counted, timed evaluation through the buffered Function.
+
+        u is read in place (zero-copy) and copied once, for ``last`` and ``best_u``
+        alike; dφ/du is written straight into the fresh array returned.
+        """
         t = time.perf_counter()
-        f, g = self._objective_gradient(u)
+        f, g = self._objective_gradient(u, self.parameters)
         f = float(f[0])
         self.time_evaluation += time.perf_counter() - t
         self.n_evaluations += 1
-        finite = np.isfinite(f) and np.all(np.isfinite(g))
+        finite = math.isfinite(f) and _all_finite(g)
+        u = np.array(u, float)
         if finite and f < self.best_objective:
-            self.best_objective, self.best_u, self.best_gradient = f, np.array(u, float), g
+            self.best_objective, self.best_u, self.best_gradient = f, u, g
         if not finite:
             self.n_nonfinite += 1
-        self.last = Evaluation(np.array(u, float), f, g)
+        self.last = Evaluation(u, f, g)
         return f, g, finite
 
     def record(self, f, g=None, u=None):
@@ -136,7 +110,8 @@ class Tracker:
         self.history.append(float(f))
         self.history_time.append(self.elapsed())
         if self.callbacks:
-            gnorm = float(np.max(np.abs(g))) if g is not None and len(g) else float("nan")
+            g = None if g is None else np.asarray(g)
+            gnorm = float(max(g.max(), -g.min())) if g is not None and len(g) else float("nan")
             iterate = Iterate(len(self.history) - 1, float(f), gnorm, self.elapsed(),
                               self.time_evaluation / max(self.n_evaluations, 1),
                               None if u is None else np.array(u, float),
@@ -178,3 +153,8 @@ class Tracker:
             stats["message"] = (f"{stats.get('message', '')}; a trial rollout diverged at step {step} "
                                 f"(t = {step * problem.dt:g} s): a smaller dt or an implicit "
                                 "integrator avoids this").lstrip("; ")
+
+
+def _all_finite(g: np.ndarray) -> bool:
+    """No NaN or inf in g: a finite sum proves it without a temporary; an overflowed sum checks entry by entry."""
+    return math.isfinite(float(g.sum())) or bool(np.all(np.isfinite(g)))

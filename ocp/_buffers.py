@@ -1,0 +1,93 @@
+"""Zero-copy calls of CasADi Functions on numpy memory (``Function.buffer``).
+
+Calling a ``casadi.Function`` with numpy arrays converts every entry into a
+``DM`` and every result back (~100 ns per double in, ~45 ns out): at cloth-50
+that is more than the compiled gradient itself (benchmarks/README.md).
+``Function.buffer()`` instead binds raw memory to the Function's inputs and
+outputs and evaluates in place, with its own work vector allocated once.
+
+:class:`BufferedFunction` wraps one Function that way. Inputs are read where
+they lie (contiguous float64 arrays are not copied); outputs are written into
+arrays the caller owns (fresh ones by default, so a result never changes
+under its holder). The numbers are those of the plain call, bit for bit: the
+same evaluation routine runs, only the conversion is skipped.
+
+Thread safety: one buffer (and work vector) is not reentrant, so each
+BufferedFunction holds a lock. A thread that finds it busy evaluates through
+a private buffer of its own instead of waiting (allocating one work vector
+for that call), so concurrent calls from several threads are safe and give the
+same numbers as serial ones.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["BufferedFunction"]
+
+
+class BufferedFunction:
+    """``fn`` called zero-copy on numpy arrays; a lock guards its one reusable buffer.
+
+    fn : any ``casadi.Function`` (compiled C or the interpreted graph) with dense
+        inputs and outputs; input i has ``fn.nnz_in(i)`` entries, column-major.
+    """
+
+    def __init__(self, fn: ca.Function):
+        self.fn = fn
+        self.nnz_in = [fn.nnz_in(i) for i in range(fn.n_in())]
+        self.nnz_out = [fn.nnz_out(i) for i in range(fn.n_out())]
+        self._lock = threading.Lock()
+        self._shared = None                      # (buffer, trigger), made at the first call
+
+    def __call__(self, *args, out=None) -> list[np.ndarray]:
+        """Evaluate at ``args``: array-likes of ``nnz_in`` entries each, read flat in C order.
+
+        A matrix input (rows, cols) is read column-major by CasADi, so pass its
+        transpose's C-order array: e.g. states Q (n_state, N+1) as a (N+1, n_state) array.
+
+        out : None (fresh output arrays) or a sequence of writable contiguous
+            float64 arrays of ``nnz_out`` entries each, written in place.
+        Returns the output arrays (flat views of ``out`` where given).
+        """
+        if len(args) != len(self.nnz_in):
+            raise TypeError(f"{self.fn.name()} takes {len(self.nnz_in)} inputs, got {len(args)}")
+        ins = [_flat_input(a, n, self.fn.name_in(i)) for i, (a, n) in enumerate(zip(args, self.nnz_in))]
+        outs = [np.empty(n) for n in self.nnz_out] if out is None else [_flat_output(o, n) for o, n in
+                                                                          zip(out, self.nnz_out)]
+        if self._lock.acquire(blocking=False):
+            try:
+                if self._shared is None:
+                    self._shared = self.fn.buffer()
+                _run(*self._shared, ins, outs)
+            finally:
+                self._lock.release()
+        else:                                    # another thread holds the shared buffer
+            _run(*self.fn.buffer(), ins, outs)
+        return outs
+
+
+def _run(buf, trigger, ins, outs) -> None:
+    for i, a in enumerate(ins):
+        buf.set_arg(i, memoryview(a))
+    for i, o in enumerate(outs):
+        buf.set_res(i, memoryview(o))
+    trigger()
+
+
+def _flat_input(a, n: int, name: str) -> np.ndarray:
+    arr = np.asarray(a, dtype=float)
+    if arr.size != n:
+        raise ValueError(f"input {name!r} has {arr.size} entries; the Function takes {n}")
+    arr = arr.reshape(-1)                        # memory order: pass a matrix input column-major
+    return arr if arr.flags.c_contiguous else np.ascontiguousarray(arr)
+
+
+def _flat_output(o, n: int) -> np.ndarray:
+    if not (isinstance(o, np.ndarray) and o.dtype == np.float64 and o.flags.c_contiguous
+            and o.flags.writeable and o.size == n):
+        raise ValueError(f"an output buffer must be a writable contiguous float64 array of {n} entries")
+    return o.reshape(-1)
