@@ -27,7 +27,9 @@ What is measured (per scenario)
 * forward simulation (all states q_0 … q_N) and φ + dφ/du, and their ratio, for
   the generated C called zero-copy through ``Function.buffer`` (numpy arrays in
   and out), for the same C called through the Python API
-  (``problem.objective_and_gradient``, which converts numpy ↔ casadi.DM), for
+  (``problem.simulate``, ``problem.objective_and_gradient``, zero-copy through
+  ``ocp._buffers.BufferedFunction`` since issue 12; target rows "via Python API /
+  kernel" ≤ 1.2× for simulate and ≤ 1.1× for φ + ∇φ), for
   CasADi's virtual machine, and for JAX (``benchmarks/jax_models.py``: jit of
   value_and_grad through lax.scan, float64, CPU). JAX's φ and dφ/du are
   checked against CasADi's in the same process.
@@ -87,7 +89,8 @@ from ocp import codegen  # noqa: E402
 SCENARIOS = ("cloth-20", "cloth-50", "flock-100")
 FD_COORDINATES = 8          # K: finite-difference coordinates actually evaluated
 FD_STEP = 1e-6              # forward-difference step [N]
-TARGETS = {"jax": 0.8, "ratio": 2.5, "compile": 10.0, "share": 0.10, "memory": 2.0}
+TARGETS = {"jax": 0.8, "ratio": 2.5, "compile": 10.0, "share": 0.10, "memory": 2.0,
+           "api_grad": 1.1, "api_sim": 1.2}
 
 
 # ---------------------------------------------------------------------------- scenarios
@@ -189,8 +192,8 @@ def measure_memory(name: str, kind: str, compiled=None, u=None) -> dict:
 
     "c": the compiled objective_gradient called zero-copy on numpy arrays (its
     work vector is allocated inside the measured window); "c-api": the same
-    library called through the Python API (numpy → casadi.DM and back), as
-    ``problem.objective_and_gradient`` does; "jax": the jitted value_and_grad,
+    library called as ``problem.objective_and_gradient`` calls it (a
+    ``BufferedFunction``: its own work vector, a fresh gradient array); "jax": the jitted value_and_grad,
     compiled and run once before the window. The child loads only what it needs
     (the library from the cache, or the model for JAX) and fixes glibc's mmap
     threshold, so memory freed earlier in the process cannot hide the peak.
@@ -236,9 +239,13 @@ def _memory_child(job: dict) -> None:
                 buf.set_res(1, memoryview(grad))
                 trigger()
         else:
+            from ocp._buffers import BufferedFunction  # what KeyframeProblem.objective_and_gradient calls
+
+            call = BufferedFunction(fg)
+
             def evaluate():
-                f, g = fg(u, p)
-                return float(f), np.asarray(g).ravel()
+                f, g = call(u, p)
+                return float(f[0]), g
     else:
         _, jax_factory, _ = build(job["name"], problem=False)
         J = jax_factory()
@@ -264,7 +271,7 @@ def _memory_child(job: dict) -> None:
 
 def measure_fd(compiled, u, grad, t_objective: float) -> dict:
     """Cost of a forward-difference gradient, from K evaluations, and its agreement."""
-    f = Buffered(compiled.functions["objective"])
+    f = Buffered(compiled.functions.objective)
     p = compiled.parameters
     f0 = float(f(u, p)[0][0])
     rng = np.random.default_rng(1)
@@ -306,8 +313,8 @@ def run_scenario(name: str, repeats: int, lbfgs_iterations: int, vm_repeats: int
     print(f"[{name}] compiling", flush=True)
     r |= measure_compile(problem)
     compiled = problem.compile()                       # the cache entry just built by the default folder
-    c_sim, c_fg = Buffered(compiled.functions["simulate"]), Buffered(compiled.functions["objective_gradient"])
-    c_obj = Buffered(compiled.functions["objective"])
+    c_sim, c_fg = Buffered(compiled.functions.simulate), Buffered(compiled.functions.objective_gradient)
+    c_obj = Buffered(compiled.functions.objective)
     print(f"[{name}] JAX: jit", flush=True)
     import jax
 
@@ -322,7 +329,7 @@ def run_scenario(name: str, repeats: int, lbfgs_iterations: int, vm_repeats: int
     g_j = np.asarray(gj).ravel()
     r["jax_rel_f"] = abs(float(fj) - f_c) / abs(f_c)
     r["jax_rel_g"] = float(np.max(np.abs(g_j - g_c)) / np.max(np.abs(g_c)))
-    f_vm, g_vm = problem.functions["objective_gradient"](u, p)
+    f_vm, g_vm = problem.functions.objective_gradient(u, p)
     r["vm_rel_g"] = float(np.max(np.abs(np.asarray(g_vm).ravel() - g_c)) / np.max(np.abs(g_c)))
     print(f"[{name}] timing ({repeats} rounds)", flush=True)
     times = round_robin({
@@ -336,7 +343,7 @@ def run_scenario(name: str, repeats: int, lbfgs_iterations: int, vm_repeats: int
     }, repeats)
     r |= times
     print(f"[{name}] virtual machine ({vm_repeats} rounds)", flush=True)
-    vm_sim, vm_fg = problem.functions["simulate"], problem.functions["objective_gradient"]
+    vm_sim, vm_fg = problem.functions.simulate, problem.functions.objective_gradient
     r |= {f"vm_{k}": v for k, v in round_robin({"sim": lambda: vm_sim(u, p), "grad": lambda: vm_fg(u, p)},
                                                vm_repeats).items()}
     print(f"[{name}] finite differences", flush=True)
@@ -349,7 +356,27 @@ def run_scenario(name: str, repeats: int, lbfgs_iterations: int, vm_repeats: int
         m = measure_memory(name, kind, compiled, u)
         r[f"mem_{kind}"] = m["peak_extra"]
         r["mem_method"] = m["method"]
+    r |= measure_checkpointed_memory(problem, name, u)
     return r
+
+
+def measure_checkpointed_memory(problem, name: str, u) -> dict:
+    """Issue 12: peak memory of one compiled ∇φ with ``checkpoints=⌈√N⌉`` (two-level checkpointing)."""
+    k = int(np.ceil(np.sqrt(problem.n_steps)))
+    compiled = problem.replace(checkpoints=k).compile()
+    return {"ck_K": k, "mem_ck": measure_memory(name, "c", compiled, u)["peak_extra"]}
+
+
+def api_targets(r: dict) -> list[tuple]:
+    """Issue 12: the public API (``problem.simulate``, ``problem.objective_and_gradient``) against
+    the kernel called zero-copy through ``Function.buffer``, same process, same rounds."""
+    rows = []
+    for key, label in (("grad", "φ + ∇φ"), ("sim", "simulate")):
+        ratio = r[f"api_{key}"] / r[f"c_{key}"]
+        limit = TARGETS[f"api_{key}"]
+        rows.append((f"{label} via Python API / kernel ≤ {limit}×", r["scenario"], f"{ratio:.2f}×",
+                     f"{limit}×", ratio <= limit))
+    return rows
 
 
 # ---------------------------------------------------------------------------- report
@@ -399,6 +426,7 @@ def targets(results: list[dict]) -> list[tuple]:
             rows.append(("compiling cloth-50 ≤ 10 s", n, f"{t:.1f} s", "10 s", t <= TARGETS["compile"]))
         rows.append((f"optimiser share ≤ 10 % of an L-BFGS iteration (default, {r.get('lbfgs_method', '?')})", n,
                      f"{100 * r['lbfgs_share']:.1f} %", "10 %", r["lbfgs_share"] <= TARGETS["share"]))
+        rows += api_targets(r)
         rows.append(("peak memory ≤ 2× the stored trajectory", n,
                      f"{r['mem_c'] / r['trajectory_bytes']:.2f}×", f"{TARGETS['memory']}×",
                      r["mem_c"] <= TARGETS["memory"] * r["trajectory_bytes"]))
@@ -432,6 +460,8 @@ def markdown(results: list[dict], info: dict, repeats: int) -> str:
     t += row("C vs VM: rel. error ∇φ", lambda r: f"{r['vm_rel_g']:.0e}")
     t += row("simulate via Python API, C", lambda r: _ms(r["api_sim"]))
     t += row("φ + ∇φ via Python API, C", lambda r: _ms(r["api_grad"]))
+    t += row("**via Python API / kernel: simulate, φ + ∇φ**",
+             lambda r: f"{r['api_sim'] / r['c_sim']:.2f} / {r['api_grad'] / r['c_grad']:.2f}")
     t += row("finite-difference ∇φ, C (extrapolated)", lambda r: _s(r["fd_total"]))
     t += row("FD / adjoint", lambda r: f"{r['fd_total'] / r['c_grad']:.0f}×")
     t += row(f"FD vs adjoint on {FD_COORDINATES} coordinates (rel.)", lambda r: f"{r['fd_max_error']:.0e}")
@@ -441,6 +471,8 @@ def markdown(results: list[dict], info: dict, repeats: int) -> str:
     t += row("stored trajectory (N+1)·n_state·8", lambda r: _mb(r["trajectory_bytes"]))
     t += row("peak memory of ∇φ, C (× trajectory)",
              lambda r: f"{_mb(r['mem_c'])} ({r['mem_c'] / r['trajectory_bytes']:.2f}×)")
+    t += row("peak memory of ∇φ, C, checkpoints = ⌈√N⌉ (× trajectory)",
+             lambda r: f"{_mb(r['mem_ck'])} ({r['mem_ck'] / r['trajectory_bytes']:.2f}×, K = {r['ck_K']})")
     t += row("peak memory of ∇φ via Python API, C",
              lambda r: f"{_mb(r['mem_c-api'])} ({r['mem_c-api'] / r['trajectory_bytes']:.2f}×)")
     t += row("peak memory of ∇φ, JAX",
