@@ -35,6 +35,7 @@ from .objective import ParameterLayout, applied_forces, keyframe_costs, objectiv
 from .rollout import (
     StoredColumns,
     build_rollout,
+    build_segmented_rollout,
     check_step,
     checkpoint_setting,
     checkpointed_states,
@@ -96,8 +97,9 @@ class KeyframeProblem:
         backward sweep recomputes one segment at a time (two-level
         checkpointing, :func:`ocp.rollout.checkpointed_states`): the same
         gradient to round-off, at the cost of one more forward sweep. "auto"
-        (default): the stored sweep unless its work vector would exceed
-        ``memory_budget``, then K = ⌈√N⌉.
+        (default): the stored sweep unless its estimated work,
+        ``ocp.rollout.stored_sweep_bytes`` (12 × the trajectory's (N+1)·n_state·8
+        bytes; measured 9–11×), would exceed ``memory_budget``; then K = ⌈√N⌉.
     memory_budget : bytes the gradient may use for "auto" (default a quarter
         of the machine's RAM).
 
@@ -178,29 +180,28 @@ class KeyframeProblem:
         step = model.step_function(self.dt)
         check_step(step, model.n_state, model.n_particles * model.dim)
         self.step_function = single_output(step)
-        self.rollout = build_rollout(self.step_function, N, self.base)
+        n_segments = segments_wanted(self.checkpoints, self.memory_budget, model.n_state, N)
+        self.segments = (segment_bounds(N, n_segments, [kf.step for kf in self.keyframes])
+                         if n_segments else None)
+        self.rollout = (build_rollout(self.step_function, N, self.base) if self.segments is None
+                        else build_segmented_rollout(self.step_function, self.segments, self.base))
         u = ca.MX.sym("u", self.n_controls)
         p = ca.MX.sym("p", self.layout.size)
         q0 = p[self.layout.q0]
         Q_all = ca.horzcat(q0, self.rollout(q0, applied_forces(self, u)))
-        phi = objective_of_states(self, Q_all, u, p)
-        self.segments = None
-        objective_gradient = ca.Function("objective_gradient", [u, p], [phi, ca.gradient(phi, u)],
-                                         ["u", "p"], ["phi", "grad"])
-        n_segments = segments_wanted(self.checkpoints, self.memory_budget, objective_gradient, N)
-        if n_segments:
-            self.segments = segment_bounds(N, n_segments, [kf.step for kf in self.keyframes])
+        if self.segments is None:
+            phi = objective_of_states(self, Q_all, u, p)
+        else:       # the gradient's forward sweep keeps only the segment-end states
             states = checkpointed_states(self.step_function, q0, applied_forces(self, u), self.segments, self.base)
             phi = objective_of_states(self, StoredColumns(states), u, p)
-            objective_gradient = ca.Function("objective_gradient", [u, p], [phi, ca.gradient(phi, u)],
-                                             ["u", "p"], ["phi", "grad"])
         Qs = ca.MX.sym("Q", model.n_state, N + 1)
         counts = ca.DM([kf.count(model) for kf in self.keyframes])
         errors = ca.sqrt(keyframe_costs(Qs, p, self.layout, self.keyframes, model) / counts)
         self.graph = ProblemFunctions(
             simulate=ca.Function("simulate", [u, p], [Q_all], ["u", "p"], ["Q"]),
             objective=ca.Function("objective", [u, p], [phi], ["u", "p"], ["phi"]),
-            objective_gradient=objective_gradient,
+            objective_gradient=ca.Function("objective_gradient", [u, p], [phi, ca.gradient(phi, u)],
+                                           ["u", "p"], ["phi", "grad"]),
             keyframe_errors=ca.Function("keyframe_errors", [Qs, p], [errors], ["Q", "p"], ["errors"]))
         self.functions = self.graph
 

@@ -25,8 +25,9 @@ import numpy as np
 from . import _checks
 from .adjoint import reverse_sweep, segment_reverse
 
-__all__ = ["StoredColumns", "build_rollout", "build_segment", "check_step", "checkpoint_setting",
-           "checkpointed_states", "segment_bounds", "segments_wanted", "single_output"]
+__all__ = ["STORED_WORK_FACTOR", "StoredColumns", "build_rollout", "build_segment", "build_segmented_rollout",
+           "check_step", "checkpoint_setting", "checkpointed_states", "segment_bounds", "segments_wanted",
+           "single_output", "stored_sweep_bytes"]
 
 
 def check_step(step: ca.Function, n_state: int, n_force: int) -> None:
@@ -113,6 +114,28 @@ def checkpointed_states(step: ca.Function, q0, U, bounds: list[int], base: int =
     return states
 
 
+def build_segmented_rollout(step: ca.Function, bounds: list[int], base: int = 10) -> ca.Function:
+    """The rollout ``(q0, U) -> [q_1 … q_N]`` as one ``mapaccum`` per segment of ``bounds``.
+
+    The same steps in the same order as :func:`build_rollout` (the same numbers),
+    but built from segment-length loops: CasADi's ``mapaccum`` takes time
+    proportional to N to build, and a checkpointed problem needs only these.
+    Used for ``simulate``; the gradient goes through :func:`checkpointed_states`.
+    """
+    step = single_output(step)
+    n_state, n_force, n_steps = step.nnz_in(0), step.nnz_in(1), bounds[-1]
+    loops: dict[int, ca.Function] = {}
+    q0, U = ca.MX.sym(step.name_in(0), n_state), ca.MX.sym(step.name_in(1), n_force, n_steps)
+    q, pieces = q0, []
+    for a, b, Uk in zip(bounds[:-1], bounds[1:], ca.horzsplit(U, bounds)):
+        if b - a not in loops:
+            loops[b - a] = step.mapaccum(f"rollout_forward_{b - a}", b - a, {"base": base})
+        pieces.append(loops[b - a](q, Uk))
+        q = pieces[-1][:, -1]
+    return ca.Function("rollout", [q0, U], [ca.horzcat(*pieces)], [step.name_in(0), step.name_in(1)],
+                       [step.name_out(0)], {"never_inline": True})
+
+
 class StoredColumns:
     """Q_all[:, n] for the stored states {n: q_n} of a checkpointed sweep (what keyframe costs read)."""
 
@@ -149,10 +172,22 @@ def _default_memory_budget() -> float:
         return 4.0 * 2**30
 
 
-def segments_wanted(checkpoints, budget: float, stored: ca.Function, n_steps: int) -> int:
-    """0 for the stored sweep, else the number of segments K of the checkpointed one."""
+#: Work of the stored sweep's compiled gradient per byte of stored trajectory: measured
+#: 8.9–10.8 (benchmarks/results.md, CasADi's sz_w), rounded up.
+STORED_WORK_FACTOR = 12
+
+
+def stored_sweep_bytes(n_state: int, n_steps: int) -> int:
+    """Estimated work [bytes] of the stored sweep's gradient: STORED_WORK_FACTOR × (N+1)·n_state·8."""
+    return STORED_WORK_FACTOR * (n_steps + 1) * n_state * 8
+
+
+def segments_wanted(checkpoints, budget: float, n_state: int, n_steps: int) -> int:
+    """0 for the stored sweep, else the number of segments K of the checkpointed one.
+
+    "auto" decides from :func:`stored_sweep_bytes` (an estimate, so that a
+    problem too large for the stored sweep never builds it).
+    """
     if checkpoints == "auto":
-        if 8.0 * stored.sz_w() <= budget:
-            return 0
-        return int(np.ceil(np.sqrt(n_steps)))
+        return 0 if stored_sweep_bytes(n_state, n_steps) <= budget else int(np.ceil(np.sqrt(n_steps)))
     return int(checkpoints or 0)

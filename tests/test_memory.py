@@ -19,6 +19,7 @@ import pytest
 
 import ocp
 from ocp._buffers import BufferedFunction
+from ocp.rollout import stored_sweep_bytes
 
 
 def _controls(problem, seed=0, scale=0.01):
@@ -110,6 +111,7 @@ def test_checkpointed_gradient_equals_the_stored_one(make, k):
     f1, g1 = checkpointed.objective_and_gradient(u)
     assert f1 == pytest.approx(f0, rel=1e-13, abs=1e-15)
     np.testing.assert_allclose(g1, g0, rtol=0, atol=1e-12 * np.max(np.abs(g0)))
+    assert np.array_equal(checkpointed.simulate(u).q, stored.simulate(u).q)   # segment loops: same numbers
     # the stored sweep's work vector holds the whole trajectory; the checkpointed one does not
     n_state = stored.model.n_state
     if stored.n_steps >= 30 and k > 1:
@@ -143,7 +145,10 @@ def test_checkpointed_gradient_matches_finite_differences():
 def test_auto_checkpoints_follow_the_memory_budget():
     problem = helpers.path_flock()
     assert problem.checkpoints == "auto" and problem.segments is None      # fits the default budget
-    small = problem.replace(memory_budget=8 * problem.graph.objective_gradient.sz_w() - 1)
+    estimate = stored_sweep_bytes(problem.model.n_state, problem.n_steps)
+    assert 8 * problem.graph.objective_gradient.sz_w() <= estimate         # the estimate is on the safe side
+    assert problem.replace(memory_budget=estimate).segments is None
+    small = problem.replace(memory_budget=estimate - 1)
     assert small.segments is not None and len(small.segments) - 1 >= int(np.ceil(np.sqrt(problem.n_steps)))
     u = _controls(problem, scale=0.2)
     np.testing.assert_allclose(small.gradient(u), problem.gradient(u), rtol=0,
