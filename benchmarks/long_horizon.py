@@ -35,6 +35,7 @@ import run  # noqa: E402  (THREAD_ENV, controls, round_robin, measure_memory)
 
 import models  # noqa: E402
 import ocp  # noqa: E402
+from ocp.rollout import stored_sweep_bytes  # noqa: E402
 
 
 def cloth_case(n: int, n_steps: int, checkpoints) -> ocp.KeyframeProblem:
@@ -104,24 +105,20 @@ def flock_solve(n_steps: int, budget_mib: float, iterations: int) -> str:
     t = time.perf_counter()
     problem = ocp.KeyframeProblem(flock, x0, v0, n_steps, 0.1, kfs, alpha=1e-3, memory_budget=budget_mib * 2**20)
     build = time.perf_counter() - t
-    stored_w = 8 * problem.graph.objective_gradient.sz_w() if problem.segments is None else None
+    estimate = stored_sweep_bytes(problem.model.n_state, n_steps)
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     sol = ocp.solve(problem, ocp.LBFGS(max_iter=iterations))
     rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     sweep = "stored" if problem.segments is None else f"checkpointed, {len(problem.segments) - 1} segments"
-    work = 8 * sol_work(problem)
+    work = 8 * problem.graph.objective_gradient.sz_w()
     lines = [f"flock-100 over {n_steps} steps (dt = 0.1 s, {problem.n_controls} controls), memory_budget = "
              f"{budget_mib:g} MiB: checkpoints='auto' chose the {sweep} sweep (stored trajectory "
-             f"{_mb(run.trajectory_bytes(problem))}; the gradient's work vector {_mb(work)}"
-             + ("" if stored_w is None else f"; stored {_mb(stored_w)}") + ").",
+             f"{_mb(run.trajectory_bytes(problem))}, the stored sweep's estimated work {_mb(estimate)}; "
+             f"the gradient's work vector {_mb(work)}).",
              f"build {build:.1f} s; {sol.summary()}",
              f"max RSS of the process before / after the solve: {_mb(rss0)} / {_mb(rss1)}; "
              f"{sol.wall_time / max(sol.n_evaluations, 1):.2f} s wall per evaluation."]
     return "\n".join(lines)
-
-
-def sol_work(problem) -> int:
-    return problem.graph.objective_gradient.sz_w()
 
 
 def main(argv=None) -> int:

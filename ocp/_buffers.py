@@ -21,12 +21,13 @@ same numbers as serial ones.
 
 from __future__ import annotations
 
+import math
 import threading
 
 import casadi as ca
 import numpy as np
 
-__all__ = ["BufferedFunction"]
+__all__ = ["BufferedFunction", "all_finite"]
 
 
 class BufferedFunction:
@@ -91,3 +92,9 @@ def _flat_output(o, n: int) -> np.ndarray:
             and o.flags.writeable and o.size == n):
         raise ValueError(f"an output buffer must be a writable contiguous float64 array of {n} entries")
     return o.reshape(-1)
+
+
+def all_finite(a: np.ndarray) -> bool:
+    """No NaN or inf in ``a``: a finite sum proves it without a temporary array (NaN and inf
+    propagate through a sum); only a sum that overflowed is checked entry by entry."""
+    return math.isfinite(float(np.sum(a))) or bool(np.all(np.isfinite(a)))

@@ -27,7 +27,7 @@ import numpy as np
 from models import ParticleModel, pack_state, unpack_state
 
 from . import _checks
-from ._buffers import BufferedFunction
+from ._buffers import BufferedFunction, all_finite
 from .controls import ControlMap, PerParticleForces
 from .errors import DivergenceError, StabilityWarning
 from .keyframes import Keyframe
@@ -246,7 +246,7 @@ class KeyframeProblem:
                              f"{self.u_shape} or a flat vector of n_controls = {self.n_controls}")
         if arr.ndim != 1 and arr.shape != self.u_shape:
             raise ValueError(f"u has shape {arr.shape}; expected {self.u_shape} or ({self.n_controls},)")
-        if not np.all(np.isfinite(arr)):
+        if not all_finite(arr):
             raise ValueError("u contains NaN or inf; give finite controls")
         return arr.ravel()
 
@@ -288,7 +288,7 @@ class KeyframeProblem:
         of the result are views into one fresh (N+1, n_state) array.
         """
         Q = self._states(u)
-        error = _divergence(Q, self.model, self.dt) if check else None
+        error = _divergence(Q, self.model, self.dt) if check and not all_finite(Q) else None
         if error is not None:
             raise error
         x, v = unpack_state(Q, self.model.n_particles, self.model.dim)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._buffers import BufferedFunction
+from .._buffers import BufferedFunction, all_finite
 from ..solution import Iterate, Solution, Status
 from .base import StopSolve
 from .progress import ProgressPrinter
@@ -96,7 +96,7 @@ class Tracker:
         f = float(f[0])
         self.time_evaluation += time.perf_counter() - t
         self.n_evaluations += 1
-        finite = math.isfinite(f) and _all_finite(g)
+        finite = math.isfinite(f) and all_finite(g)
         u = np.array(u, float)
         if finite and f < self.best_objective:
             self.best_objective, self.best_u, self.best_gradient = f, u, g
@@ -154,7 +154,3 @@ class Tracker:
                                 f"(t = {step * problem.dt:g} s): a smaller dt or an implicit "
                                 "integrator avoids this").lstrip("; ")
 
-
-def _all_finite(g: np.ndarray) -> bool:
-    """No NaN or inf in g: a finite sum proves it without a temporary; an overflowed sum checks entry by entry."""
-    return math.isfinite(float(g.sum())) or bool(np.all(np.isfinite(g)))
