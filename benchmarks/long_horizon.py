@@ -45,11 +45,12 @@ def cloth_case(n: int, n_steps: int, checkpoints) -> ocp.KeyframeProblem:
     return ocp.KeyframeProblem(model, x0, v0, n_steps, 0.01, [kf], alpha=1e-6, checkpoints=checkpoints)
 
 
-def measure_case(n: int, n_steps: int, repeats: int) -> dict:
+def measure_case(n: int, n_steps: int, repeats: int, stored: bool = True) -> dict:
+    """Both sweeps (or, ``stored=False``, only the checkpointed one) of the cloth case n×n over N steps."""
     k = int(np.ceil(np.sqrt(n_steps)))
     out = {"case": f"cloth-{n}x{n_steps}", "K": k}
     compiled, grads = {}, {}
-    for label, ck in (("stored", 0), ("checkpointed", k)):
+    for label, ck in (("stored", 0), ("checkpointed", k))[0 if stored else 1:]:
         t = time.perf_counter()
         problem = cloth_case(n, n_steps, ck)
         out[f"{label}_build"] = time.perf_counter() - t
@@ -59,7 +60,7 @@ def measure_case(n: int, n_steps: int, repeats: int) -> dict:
         out[f"{label}_sz_w"] = 8 * compiled[label].graph.objective_gradient.sz_w()
         print(f"[{out['case']}] {label}: built {out[f'{label}_build']:.1f} s, compiled "
               f"{out[f'{label}_compile']:.1f} s", flush=True)
-    u = run.controls(compiled["stored"])
+    u = run.controls(compiled["checkpointed"])
     for label, c in compiled.items():
         grads[label] = c.objective_and_gradient(u)[1]
     times = run.round_robin({label: (lambda c=c: c.objective_and_gradient(u)) for label, c in compiled.items()},
@@ -67,9 +68,10 @@ def measure_case(n: int, n_steps: int, repeats: int) -> dict:
     for label, c in compiled.items():
         out[f"{label}_time"] = times[label]
         out[f"{label}_peak"] = run.measure_memory(out["case"], "c-api", c, u)["peak_extra"]
-    g = grads["stored"]
-    out["max_rel_diff"] = float(np.max(np.abs(grads["checkpointed"] - g)) / np.max(np.abs(g)))
-    problem = compiled["stored"]
+    if stored:
+        g = grads["stored"]
+        out["max_rel_diff"] = float(np.max(np.abs(grads["checkpointed"] - g)) / np.max(np.abs(g)))
+    problem = compiled["checkpointed"]
     out |= {"u_bytes": 8 * problem.n_controls, "trajectory_bytes": run.trajectory_bytes(problem),
             "checkpoint_bytes": 8 * problem.model.n_state * len(compiled["checkpointed"].segments)}
     return out
@@ -85,12 +87,18 @@ def case_table(results: list[dict]) -> str:
     for r in results:
         limit = 3 * r["u_bytes"] + r["checkpoint_bytes"]
         for label in ("stored", "checkpointed"):
+            if f"{label}_time" not in r:
+                continue
             sweep = "stored" if label == "stored" else f"checkpointed, K = {r['K']}"
             t += (f"| {r['case']} | {sweep} | {run._ms(r[f'{label}_time'])} | {_mb(r[f'{label}_peak'])} | "
                   f"{_mb(r[f'{label}_sz_w'])} | {r[f'{label}_peak'] / limit:.2f} |\n")
     t += "\n| case | u | stored trajectory | checkpoints | time checkpointed / stored | peak checkpointed / stored " \
          "| gradient difference (rel. to max) |\n|---|---|---|---|---|---|---|\n"
     for r in results:
+        if "stored_time" not in r:
+            t += (f"| {r['case']} | {_mb(r['u_bytes'])} | {_mb(r['trajectory_bytes'])} | "
+                  f"{_mb(r['checkpoint_bytes'])} | (stored sweep not built) | | |\n")
+            continue
         t += (f"| {r['case']} | {_mb(r['u_bytes'])} | {_mb(r['trajectory_bytes'])} | {_mb(r['checkpoint_bytes'])} | "
               f"{r['checkpointed_time'] / r['stored_time']:.2f}× | {r['checkpointed_peak'] / r['stored_peak']:.2f}× | "
               f"{r['max_rel_diff']:.0e} |\n")
@@ -125,6 +133,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--case", nargs="*", default=["cloth-20x20000", "cloth-50x2000"])
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--checkpointed-only", action="store_true",
+                    help="skip the stored sweep (CasADi needs minutes to build a 20,000-step mapaccum)")
     ap.add_argument("--flock-solve", action="store_true")
     ap.add_argument("--flock-steps", type=int, default=10000)
     ap.add_argument("--budget-mib", type=float, default=64.0)
@@ -136,7 +146,7 @@ def main(argv=None) -> int:
     results = []
     for case in args.case:
         n, n_steps = case.removeprefix("cloth-").split("x")
-        results.append(measure_case(int(n), int(n_steps), args.repeats))
+        results.append(measure_case(int(n), int(n_steps), args.repeats, stored=not args.checkpointed_only))
     print(case_table(results))
     return 0
 
