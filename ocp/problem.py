@@ -110,7 +110,7 @@ class KeyframeProblem:
     parameters : the numeric parameter vector p (see :mod:`ocp.objective`).
     layout : the :class:`ocp.objective.ParameterLayout` of p.
     step_function : the model's one-step Function f(q, u) -> q_next.
-    rollout : (q0, U) -> [q_1 … q_N], the mapaccum of f (:mod:`ocp.rollout`).
+    rollout : (q0, U) -> [q_1 … q_N], the mapaccum of f (:mod:`ocp.rollout`; one per segment when checkpointed).
     graph : the interpreted :class:`ProblemFunctions`.
     functions : the :class:`ProblemFunctions` that evaluate (``graph``, or compiled C).
     compile_info : ``functions.compile_info`` (None unless from ``compile()``).
