@@ -76,7 +76,9 @@ def _run(buf, trigger, ins, outs) -> None:
         buf.set_arg(i, memoryview(a))
     for i, o in enumerate(outs):
         buf.set_res(i, memoryview(o))
-    trigger()
+    trigger()                                    # an evaluation error raises, as in a plain call
+    if buf.ret():
+        raise RuntimeError(f"the Function's evaluation failed (status {buf.ret()})")
 
 
 def _flat_input(a, n: int, name: str) -> np.ndarray:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import threading
 
+import casadi as ca
 import helpers
 import numpy as np
 import pytest
@@ -74,6 +75,16 @@ def test_buffered_function_reads_any_layout():
         assert all(np.array_equal(a, b) for a, b in zip(out, ref))
     with pytest.raises(ValueError, match="entries"):
         call(u[:-1], problem.parameters)
+
+
+def test_buffered_function_raises_evaluation_errors():
+    x = ca.MX.sym("x", 2)
+    fn = ca.Function("f", [x], [2 * x.attachAssert(ca.sum1(x) < 0, "sum must be negative")])
+    call = BufferedFunction(fn)
+    assert np.array_equal(call(np.array([-1.0, -2.0]))[0], [-2.0, -4.0])
+    with pytest.raises(RuntimeError, match="sum must be negative"):
+        call(np.ones(2))
+    assert np.array_equal(call(np.array([-1.0, 0.0]))[0], [-2.0, 0.0])   # the buffer is still usable
 
 
 def test_threads_give_the_serial_numbers(flock_problems):
