@@ -27,11 +27,22 @@ import numpy as np
 from models import ParticleModel, pack_state, unpack_state
 
 from . import _checks
+from ._buffers import BufferedFunction, all_finite
 from .controls import ControlMap, PerParticleForces
 from .errors import DivergenceError, StabilityWarning
 from .keyframes import Keyframe
 from .objective import ParameterLayout, applied_forces, keyframe_costs, objective_of_states
-from .rollout import build_rollout, check_step, single_output
+from .rollout import (
+    StoredColumns,
+    build_rollout,
+    build_segmented_rollout,
+    check_step,
+    checkpoint_setting,
+    checkpointed_states,
+    segment_bounds,
+    segments_wanted,
+    single_output,
+)
 from .trajectory import Trajectory
 
 __all__ = ["KeyframeProblem", "ProblemFunctions", "memory_estimate", "rollout_divergence"]
@@ -93,6 +104,17 @@ class KeyframeProblem:
         on the force of every particle i at every step n (see
         ``ControlMap.force_vectors``). Only :class:`ocp.Ipopt` imposes it;
         :class:`ocp.LBFGS` refuses such a problem.
+    checkpoints : how the gradient's forward sweep keeps states. None or 0: every
+        state q_0 … q_N (the stored sweep). K >= 1: only ~K states, at the ends
+        of K segments of ~N/K steps (split further at keyframe steps); the
+        backward sweep recomputes one segment at a time (two-level
+        checkpointing, :func:`ocp.rollout.checkpointed_states`): the same
+        gradient to round-off, at the cost of one more forward sweep. "auto"
+        (default): the stored sweep unless its estimated work,
+        ``ocp.rollout.stored_sweep_bytes`` (12 × the trajectory's (N+1)·n_state·8
+        bytes; measured 9–11×), would exceed ``memory_budget``; then K = ⌈√N⌉.
+    memory_budget : bytes the gradient may use for "auto" (default a quarter
+        of the machine's RAM).
 
     Attributes
     ----------
@@ -101,10 +123,11 @@ class KeyframeProblem:
     parameters : the numeric parameter vector p (see :mod:`ocp.objective`).
     layout : the :class:`ocp.objective.ParameterLayout` of p.
     step_function : the model's one-step Function f(q, u) -> q_next.
-    rollout : (q0, U) -> [q_1 … q_N], the mapaccum of f (:mod:`ocp.rollout`).
+    rollout : (q0, U) -> [q_1 … q_N], the mapaccum of f (:mod:`ocp.rollout`; one per segment when checkpointed).
     graph : the interpreted :class:`ProblemFunctions`.
     functions : the :class:`ProblemFunctions` that evaluate (``graph``, or compiled C).
     compile_info : ``functions.compile_info`` (None unless from ``compile()``).
+    segments : the checkpointed segment boundaries [0, b_1, …, N], or None for the stored sweep.
 
     A problem is immutable: ``replace()`` gives a changed copy, ``compile()`` a
     copy evaluating through generated C.
@@ -112,7 +135,8 @@ class KeyframeProblem:
 
     def __init__(self, model, x0, v0, n_steps: int, dt: float, keyframes: Sequence[Keyframe],
                  alpha: float = 1e-3, u_bounds=None, controls: ControlMap | None = None,
-                 base: int = 10, force_limit: float | None = None):
+                 base: int = 10, force_limit: float | None = None, checkpoints="auto",
+                 memory_budget: float | None = None):
         if not isinstance(model, ParticleModel):
             missing = [a for a in ("n_particles", "dim", "masses", "n_state", "step_function")
                        if not hasattr(model, a)]
@@ -158,6 +182,7 @@ class KeyframeProblem:
                                            [kf.weight for kf in keyframes], targets)
         self.exogenous = _exogenous_forces(model, self.n_steps, self.dt)
         _warn_if_unstable(model, self.dt)
+        self.checkpoints, self.memory_budget = checkpoint_setting(checkpoints, memory_budget, self.n_steps)
         self._build()
         self._frozen = True
 
@@ -173,12 +198,20 @@ class KeyframeProblem:
         step = model.step_function(self.dt)
         check_step(step, model.n_state, model.n_particles * model.dim)
         self.step_function = single_output(step)
-        self.rollout = build_rollout(self.step_function, N, self.base)
+        n_segments = segments_wanted(self.checkpoints, self.memory_budget, model.n_state, N)
+        self.segments = (segment_bounds(N, n_segments, [kf.step for kf in self.keyframes])
+                         if n_segments else None)
+        self.rollout = (build_rollout(self.step_function, N, self.base) if self.segments is None
+                        else build_segmented_rollout(self.step_function, self.segments, self.base))
         u = ca.MX.sym("u", self.n_controls)
         p = ca.MX.sym("p", self.layout.size)
         q0 = p[self.layout.q0]
         Q_all = ca.horzcat(q0, self.rollout(q0, applied_forces(self, u)))
-        phi = objective_of_states(self, Q_all, u, p)
+        if self.segments is None:
+            phi = objective_of_states(self, Q_all, u, p)
+        else:       # the gradient's forward sweep keeps only the segment-end states
+            states = checkpointed_states(self.step_function, q0, applied_forces(self, u), self.segments, self.base)
+            phi = objective_of_states(self, StoredColumns(states), u, p)
         Qs = ca.MX.sym("Q", model.n_state, N + 1)
         counts = ca.DM([kf.count(model) for kf in self.keyframes])
         errors = ca.sqrt(keyframe_costs(Qs, p, self.layout, self.keyframes, model) / counts)
@@ -229,7 +262,7 @@ class KeyframeProblem:
                              f"{self.u_shape} or a flat vector of n_controls = {self.n_controls}")
         if arr.ndim != 1 and arr.shape != self.u_shape:
             raise ValueError(f"u has shape {arr.shape}; expected {self.u_shape} or ({self.n_controls},)")
-        if not np.all(np.isfinite(arr)):
+        if not all_finite(arr):
             raise ValueError("u contains NaN or inf; give finite controls")
         return arr.ravel()
 
@@ -241,18 +274,41 @@ class KeyframeProblem:
         return g.reshape(np.shape(u)) if np.ndim(u) > 1 else g
 
     # ------------------------------------------------------------------ evaluation
+    def _call(self, name: str) -> BufferedFunction:
+        """The zero-copy caller of ``functions.<name>``, made once per Function and reused.
+
+        Kept in a dict shared by copies of the problem (``with_functions``),
+        keyed by the Function it wraps, so a copy with other functions gets its own.
+        Safe to use from several threads (see :mod:`ocp._buffers`).
+        """
+        fn = getattr(self.functions, name)
+        calls = self.__dict__.get("_calls")
+        if calls is None:
+            calls = {}
+            object.__setattr__(self, "_calls", calls)
+        call = calls.get((name, id(fn)))
+        if call is None or call.fn is not fn:
+            call = calls[(name, id(fn))] = BufferedFunction(fn)
+        return call
+
+    def _states(self, u) -> np.ndarray:
+        """(N+1, n_state) states q_0 … q_N in a fresh array (the simulate Function's output, no copy)."""
+        (Q,) = self._call("simulate")(self.flat_u(u), self.parameters)
+        return Q.reshape(self.n_steps + 1, self.model.n_state)
+
     def simulate(self, u=None, check: bool = True) -> Trajectory:
         """Roll out q_0 … q_N under controls u (zeros if None).
 
         With ``check`` a rollout that becomes NaN or inf raises
-        :class:`ocp.DivergenceError` naming the first bad step.
+        :class:`ocp.DivergenceError` naming the first bad step. ``x`` and ``v``
+        of the result are views into one fresh (N+1, n_state) array.
         """
-        Q = np.asarray(self.functions.simulate(self.flat_u(u), self.parameters)).T
-        error = _divergence(Q, self.model, self.dt) if check else None
+        Q = self._states(u)
+        error = _divergence(Q, self.model, self.dt) if check and not all_finite(Q) else None
         if error is not None:
             raise error
         x, v = unpack_state(Q, self.model.n_particles, self.model.dim)
-        return Trajectory(x.copy(), v.copy(), self.dt)
+        return Trajectory(x, v, self.dt)
 
     def first_nonfinite_step(self, u) -> int | None:
         """The first step n whose state is NaN or inf under u, or None if the rollout is finite."""
@@ -264,21 +320,24 @@ class KeyframeProblem:
 
     def objective(self, u) -> float:
         """φ(u) (float)."""
-        return float(self.functions.objective(self.flat_u(u), self.parameters))
+        return float(self._call("objective")(self.flat_u(u), self.parameters)[0][0])
 
     def gradient(self, u) -> np.ndarray:
         """dφ/du by reverse-mode AD (the adjoint method), shaped like u."""
         return self.objective_and_gradient(u)[1]
 
     def objective_and_gradient(self, u) -> tuple[float, np.ndarray]:
-        """(φ(u), dφ/du) in one forward and one backward sweep; gradient shaped like u."""
-        f, g = self.functions.objective_gradient(self.flat_u(u), self.parameters)
-        return float(f), self._like(np.asarray(g).ravel(), u)
+        """(φ(u), dφ/du) in one forward and one backward sweep; gradient shaped like u.
+
+        Zero-copy: u is read in place and dφ/du written straight into the returned array.
+        """
+        f, g = self._call("objective_gradient")(self.flat_u(u), self.parameters)
+        return float(f[0]), self._like(g, u)
 
     def keyframe_errors(self, u=None, trajectory: Trajectory | None = None) -> np.ndarray:
         """(K,) RMS error √(c_k / m_k) of each keyframe [m or m/s]."""
-        traj = self.simulate(u) if trajectory is None else trajectory
-        return np.asarray(self.functions.keyframe_errors(traj.q.T, self.parameters)).ravel()
+        Q = self._states(u) if trajectory is None else trajectory.q      # (N+1, n_state): Q column-major
+        return self._call("keyframe_errors")(Q, self.parameters)[0]
 
     def compile(self, **options) -> KeyframeProblem:
         """This problem with its functions evaluated by generated, compiled C.
@@ -297,7 +356,8 @@ class KeyframeProblem:
                     keyframes=self.keyframes, alpha=self.alpha,
                     u_bounds=None if self.u_bounds is None else (self.u_bounds[0].reshape(self.u_shape),
                                                                   self.u_bounds[1].reshape(self.u_shape)),
-                    controls=self.controls, base=self.base, force_limit=self.force_limit)
+                    controls=self.controls, base=self.base, force_limit=self.force_limit,
+                    checkpoints=self.checkpoints, memory_budget=self.memory_budget)
         unknown = set(changes) - set(args)
         if unknown:
             key = sorted(unknown)[0]
