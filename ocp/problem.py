@@ -304,7 +304,7 @@ class KeyframeProblem:
         of the result are views into one fresh (N+1, n_state) array.
         """
         Q = self._states(u)
-        error = _divergence(Q, self.model, self.dt) if check and not all_finite(Q) else None
+        error = None if not check or _surely_calm(Q, self.model, self.dt) else _divergence(Q, self.model, self.dt)
         if error is not None:
             raise error
         x, v = unpack_state(Q, self.model.n_particles, self.model.dim)
@@ -464,6 +464,18 @@ def _scene_scale(Q: np.ndarray, model) -> float:
     if not np.all(np.isfinite(x0)):
         return 1.0
     return float(max(np.ptp(x0, axis=0).max(initial=0.0), np.abs(x0).max(initial=0.0), 1.0))
+
+
+def _surely_calm(Q: np.ndarray, model, dt: float) -> bool:
+    """True if Q is finite and so small that :func:`_divergence` cannot find anything (two passes, no copies).
+
+    |x − centroid| <= |x| + L and |v| dt / L <= ABSURD_SCALE follow from max |q| <= the bound below.
+    """
+    if not all_finite(Q):
+        return False
+    L = _scene_scale(Q, model)
+    bound = min((ABSURD_SCALE - 1.0) * L, ABSURD_SCALE * L / dt)
+    return max(float(Q.max()), -float(Q.min())) <= bound
 
 
 def _divergence(Q: np.ndarray, model, dt: float) -> DivergenceError | None:

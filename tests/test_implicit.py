@@ -174,6 +174,18 @@ def test_residuals_after_a_rollout_and_the_warning_names_step_and_fix():
         few.model.linear_residuals(traj.q, forces[:-1], few.dt)
 
 
+def test_every_solve_checks_its_cg_residuals():
+    problem = contact_problem(6, n_steps=10)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        sol = ocp.solve(problem, ocp.LBFGS(max_iter=2, codegen=False))
+    assert 0 <= sol.stats["linear_residual_max"] <= problem.model.cg_tolerance
+    few = contact_problem(6, n_steps=10, cg_iterations=2)
+    with pytest.warns(RuntimeWarning, match=r"the CG solve of step \d+ .*cg_iterations"):
+        sol = ocp.solve(few, ocp.LBFGS(max_iter=2, codegen=False))
+    assert sol.stats["linear_residual_max"] > few.model.cg_tolerance
+
+
 def test_stiff_system_warns_to_use_a_direct_solver():
     cloth = models.Cloth.grid(4, 4, integrator="implicit_euler", stretch_stiffness=5e4)
     with pytest.warns(RuntimeWarning, match="linear_solver='ldl'"):

@@ -140,6 +140,8 @@ class Tracker:
             status = Status.NONFINITE
             stats["first_nonfinite_step"] = diverged.step
             stats["message"] = f"{diverged} (the rollout of the returned controls)"
+        if diverged is None:
+            self._check_linear_solves(u, traj, stats)
         stats.setdefault("time_evaluation", self.time_evaluation)
         stats["time_optimizer"] = max(wall - stats["time_evaluation"], 0.0)
         stats["optimizer_share"] = stats["time_optimizer"] / wall if wall > 0 else 0.0
@@ -150,6 +152,21 @@ class Tracker:
             n_evaluations=int(stats.get("n_evaluations", self.n_evaluations)), wall_time=wall,
             status=status, history=np.array(self.history), history_time=np.array(self.history_time),
             solver=self.solver_name, stats=stats)
+
+    def _check_linear_solves(self, u, traj, stats: dict) -> None:
+        """For a model whose step solves a linear system iteratively (an implicit cloth with CG):
+        the worst relative residual of the returned rollout in ``stats["linear_residual_max"]``;
+        the model warns, naming the step and the fix, where a step missed its tolerance."""
+        model, problem = self.problem.model, self.problem
+        residuals = getattr(model, "linear_residuals", None)  # optional part of the model protocol
+        if not callable(residuals) or getattr(model, "linear_solver", None) != "cg" \
+                or getattr(model, "integrator", None) != "implicit_euler":
+            return
+        n, d = model.n_particles, model.dim
+        forces = problem.controls.apply(problem.shaped_u(u), problem.n_steps, n, d).reshape(problem.n_steps, n * d)
+        if problem.exogenous is not None:
+            forces = forces + problem.exogenous.T
+        stats["linear_residual_max"] = float(np.max(residuals(traj.q, forces, problem.dt), initial=0.0))
 
     def _explain_divergence(self, stats: dict) -> None:
         """Name the step at which the last (non-finite) trial rollout diverged, in ``stats``."""
