@@ -26,6 +26,7 @@ The force limit ``problem.force_limit`` = F_max becomes one smooth constraint
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import threading
 import time
@@ -287,6 +288,9 @@ class Ipopt(AbstractSolver):
         if threading.current_thread() is threading.main_thread():
             def on_sigint(signum, frame):
                 on_iteration.stop = Status.INTERRUPTED
+                if callable(previous):  # e.g. the command line's handler: it says that it stops and counts presses
+                    with contextlib.suppress(KeyboardInterrupt):
+                        previous(signum, frame)
             previous = signal.signal(signal.SIGINT, on_sigint)
         res = error = None
         with threadpool_limits(limits=self.blas_threads):
