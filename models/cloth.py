@@ -328,9 +328,17 @@ class Cloth:
         if self.integrator != "implicit_euler":
             raise ValueError("linear_residuals needs integrator='implicit_euler'")
         dt = _checks.real("dt", dt, positive=True)
-        sys = implicit_system(self._forces.linearize, self.masses, self.dim, dt, self.pinned)
+        sys = self._residual_systems.get(dt)
+        if sys is None:  # built once per dt: every solve checks its rollout (ocp's tracker)
+            sys = self._residual_systems[dt] = implicit_system(self._forces.linearize, self.masses, self.dim, dt,
+                                                               self.pinned)
         return cloth_implicit.step_residuals(sys, q, forces, self.cg_tolerance if warn and self.linear_solver == "cg"
                                              else None)
+
+    @cached_property
+    def _residual_systems(self) -> dict:
+        """dt -> the :class:`models.integrators.ImplicitSystem` that :meth:`linear_residuals` evaluates."""
+        return {}
 
     def max_stable_dt(self) -> float:
         """Estimate [s] of the largest dt the integrator keeps stable (inf if it needs none).
