@@ -54,6 +54,11 @@ class Keyframe:
         target parameters and the selected particle indices ``sel``."""
         raise NotImplementedError
 
+    def error_cost(self, X, V, target, masses, sel):
+        """The squared mismatch whose RMS √(c/m) is the keyframe's reported error; ``cost`` by default
+        (a shape keyframe leaves out its margin and fill terms, so that its error is a distance)."""
+        return self.cost(X, V, target, masses, sel)
+
     def pack_key(self, model):
         """A hashable key: keyframes with equal keys have the same cost structure ``cost(X, V, t, ...)``
         (only the target t differs), so :func:`ocp.objective.keyframe_costs` evaluates them as one

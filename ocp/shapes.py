@@ -26,6 +26,12 @@ GEOMETRY_TOL = 1e-12
 UNION_EPS = 1e-12
 #: Cells per side of the grid on which the region's mean and covariance are computed.
 REGION_GRID = 400
+#: Default ``fill`` f: the weight of the moment-matching term (benchmarks/flock_shapes.py).
+DEFAULT_FILL = 1.0
+#: Default ``margin`` δ [m], how far inside the edges the penalty starts ...
+DEFAULT_MARGIN = 0.1
+#: ... but at most this share of the smallest polygon's inradius (so small shapes keep most of their area).
+MARGIN_SHARE = 0.25
 
 
 def _unit_axis(name: str, axis: np.ndarray) -> np.ndarray:
@@ -66,20 +72,26 @@ class ShapeKeyframe(Keyframe):
     """Agents inside a 2-D region (a union of convex polygons) at ``step``.
 
     For one convex polygon with outward unit normals n_e and offsets c_e, the
-    penalty of a point y is p(y) = Σ_e max(0, n_e·y − c_e)²: zero inside, the
-    squared distance outside along an edge (and at right-angled corners), C¹.
+    penalty of a point y is p(y) = Σ_e max(0, n_e·y − c_e + δ)²: zero inside the
+    polygon shrunk by the margin δ, the squared distance to that shrunk polygon
+    outside it (along an edge, and at right-angled corners), C¹. Across the true
+    edge its slope is 2δ, not 0, so an agent pressed outwards by its neighbours is
+    still pulled in where it matters (δ = 0 is the seed's pure outside distance).
     For a union of polygons the per-polygon penalties are combined like
     parallel resistors, P = Π_k p_k / (Σ_j Π_{k≠j} p_k + ε) with ε = ``UNION_EPS``: zero
-    as soon as y is inside any polygon, ≈ min_k p_k outside, and C¹.
+    as soon as y is inside any (shrunk) polygon, ≈ min_k p_k outside, and C¹.
     c_n = Σ_i P(y_i) sums over agents (the seed's "sum all distances of agents
-    outside the shape").
+    outside the shape"). Each polygon is shrunk on its own, so the pieces of a
+    union must overlap by more than 2δ where they meet (a T's stem through its bar,
+    not merely touching it), or the margin opens a seam between them.
 
     In 3-D the region lies in the plane through ``plane[0]`` spanned by the
     (orthonormalised) axes ``plane[1]`` and ``plane[2]``; y_i are the in-plane
     coordinates and the squared out-of-plane distance is added to P.
 
     Being inside does not mean *forming* the shape: a flock may crowd into one
-    arm of a cross. With ``fill`` = f > 0 the agents' in-plane mean ȳ and
+    corner of a square and leave the rest empty, the agents that do not fit parked
+    outside the nearest edge. With ``fill`` = f > 0 the agents' in-plane mean ȳ and
     covariance Σ_y are also drawn to those of the region (μ_R, Σ_R of the
     uniform distribution over it):
 
@@ -88,15 +100,22 @@ class ShapeKeyframe(Keyframe):
     with m the number of agents; smooth, and zero for a flock spread like the
     region. μ_R and Σ_R are parameters too (computed on a ``REGION_GRID``² grid).
 
+    The defaults (f = ``DEFAULT_FILL``, δ = ``DEFAULT_MARGIN`` capped at
+    ``MARGIN_SHARE`` of the smallest polygon's inradius) are the measured best of
+    benchmarks/flock_shapes.py: a 100-agent flock forms a square, a cross, a T and a
+    ring within 250 L-BFGS iterations from every start tried (README, "Keyframes").
+
     Parameters
     ----------
     step : n.
-    polygon : (k, 2) vertices of one convex polygon, or a list of such arrays.
+    polygon : (k, 2) vertices of one convex polygon, or a list of such arrays [m].
     weight : w.
     plane : 3-D only: (origin, axis_1, axis_2), each (3,); default the z = 0 plane.
     particles : None (all) or 1-D integer indices of the agents to constrain.
     fill : f >= 0, weight of the moment-matching term that spreads the agents
-        over the region (0, the default, is the seed's pure outside-distance term).
+        over the region (0 is the seed's pure outside-distance term).
+    margin : δ >= 0 [m], how far inside every edge the penalty starts; below the
+        smallest polygon's inradius. None (default): the automatic margin above.
     """
 
     step: int
@@ -104,9 +123,11 @@ class ShapeKeyframe(Keyframe):
     weight: float = 1.0
     plane: tuple | None = None
     particles: ArrayLike | None = None
-    fill: float = 0.0
+    fill: float = DEFAULT_FILL
+    margin: float | None = None
     halfplanes: tuple = field(init=False, repr=False)
     polygons: tuple = field(init=False, repr=False)
+    inset: float = field(init=False, repr=False)
 
     def __post_init__(self):
         super().__post_init__()
@@ -117,6 +138,7 @@ class ShapeKeyframe(Keyframe):
         object.__setattr__(self, "halfplanes", hp)
         object.__setattr__(self, "polygons", tuple(np.asarray(p, float) for p in polys))
         _checks.real("ShapeKeyframe.fill", self.fill, nonnegative=True)
+        object.__setattr__(self, "inset", _resolve_margin(self.margin, hp))
         if self.plane is not None:
             if isinstance(self.plane, (str, bytes)) or len(self.plane) != 3:
                 raise ValueError("ShapeKeyframe.plane must be (origin, axis_1, axis_2), each (3,)")
@@ -158,13 +180,32 @@ class ShapeKeyframe(Keyframe):
         Y = Y[inside]
         return Y.mean(0), np.cov(Y.T, bias=True)
 
+    def distance(self, x: ArrayLike) -> np.ndarray:
+        """(m,) Euclidean distance [m] of the points ``x`` (m, 2) or (m, 3) to the region, 0 inside.
+
+        The distance to the union of the polygons as given (not shrunk by a margin);
+        in 3-D the in-plane distance and the distance to the plane combine as √(d² + h²).
+        """
+        x = np.atleast_2d(np.asarray(x, float))
+        if x.shape[1] == 3:
+            o, e1, e2 = self.frame
+            r = x - o
+            y, h = np.stack([r @ e1, r @ e2], axis=1), r @ np.cross(e1, e2)
+        elif x.shape[1] == 2:
+            y, h = x, np.zeros(len(x))
+        else:
+            raise ValueError(f"ShapeKeyframe.distance needs points (m, 2) or (m, 3), got shape {x.shape}")
+        d = np.min([_polygon_distance(P, y) for P in self.polygons], axis=0)
+        return np.sqrt(d**2 + h**2)
+
     def pack_key(self, model):
         # the half-planes, frame and moments are parameters; the polygons' edge counts, the
         # selection and the fill weight (a constant in the cost) are structure
         return ("shape", tuple(h.shape for h in self.halfplanes), float(self.fill), tuple(self.selection(model)))
 
     def target_vector(self, model):
-        parts = [h.ravel() for h in self.halfplanes]
+        """[half-planes (n_e, c_e) of every polygon, δ, (3-D: origin, e_1, e_2), (fill: μ_R, Σ_R)]."""
+        parts = [h.ravel() for h in self.halfplanes] + [[self.inset]]
         if model.dim == 3:
             parts += list(self.frame)
         if self.fill > 0:
@@ -173,12 +214,22 @@ class ShapeKeyframe(Keyframe):
         return np.concatenate(parts)
 
     def cost(self, X, V, target, masses, sel):
+        return self._cost(X, target, sel, exact=False)
+
+    def error_cost(self, X, V, target, masses, sel):
+        """Σ_i P(y_i) with δ = 0 and no fill term: the squared distances outside the region as drawn."""
+        return self._cost(X, target, sel, exact=True)
+
+    def _cost(self, X, target, sel, exact: bool):
+        """c_n (MX scalar); ``exact``: the outside distance to the region itself (δ = 0, no fill)."""
         Y = X[:, sel]
         n_sel = len(sel)
         mats, off = [], 0
         for h in self.halfplanes:
             mats.append(ca.reshape(target[off:off + h.size], 3, h.shape[0]).T)  # (E, 3)
             off += h.size
+        delta = 0 if exact else target[off]
+        off += 1
         if X.shape[0] == 3:
             o, e1, e2 = target[off:off + 3], target[off + 3:off + 6], target[off + 6:off + 9]
             R = Y - ca.repmat(o, 1, n_sel)
@@ -189,16 +240,51 @@ class ShapeKeyframe(Keyframe):
             Y2, out_of_plane = Y, 0
         p = []
         for H in mats:
-            dist = ca.mtimes(H[:, :2], Y2) - ca.repmat(H[:, 2], 1, n_sel)  # (E, n_sel)
+            dist = ca.mtimes(H[:, :2], Y2) - ca.repmat(H[:, 2] - delta, 1, n_sel)  # (E, n_sel): n_e·y − c_e + δ
             p.append(ca.sum1(ca.fmax(0, dist) ** 2))
         c = ca.sum2(_union_penalty(p) + out_of_plane)
-        if self.fill > 0:
+        if self.fill > 0 and not exact:
             mu, cov = target[off:off + 2], ca.reshape(target[off + 2:off + 6], 2, 2)
             mean = ca.sum2(Y2) / n_sel
             D = Y2 - ca.repmat(mean, 1, n_sel)
             cov_y = ca.mtimes(D, D.T) / n_sel
             c = c + self.fill * n_sel * (ca.sumsqr(mean - mu) + ca.sumsqr(cov_y - cov) / ca.trace(cov))
         return c
+
+
+def _resolve_margin(margin, halfplanes) -> float:
+    """δ [m]: ``margin`` checked against every polygon's inradius, or the automatic one if None."""
+    smallest = min(_inradius(h) for h in halfplanes)
+    if margin is None:
+        return min(DEFAULT_MARGIN, MARGIN_SHARE * smallest)
+    margin = _checks.real("ShapeKeyframe.margin", margin, nonnegative=True)
+    if margin >= smallest:
+        raise ValueError(f"ShapeKeyframe.margin = {margin:g} m leaves nothing of the smallest polygon "
+                         f"(its inradius is {smallest:.4g} m); give a margin below {smallest:.4g} m, "
+                         "or None for the automatic one")
+    return float(margin)
+
+
+def _inradius(h: np.ndarray) -> float:
+    """Radius [m] of the largest disc inside the convex polygon {y : n_e·y <= c_e} (rows of h (E, 3))."""
+    from scipy.optimize import linprog
+
+    # max r  s.t.  n_e·y + r <= c_e  (the normals are unit vectors)
+    res = linprog([0.0, 0.0, -1.0], A_ub=np.column_stack([h[:, :2], np.ones(len(h))]), b_ub=h[:, 2],
+                  bounds=[(None, None), (None, None), (0, None)], method="highs")
+    return float(res.x[2]) if res.status == 0 else 0.0
+
+
+def _polygon_distance(P: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """(m,) distance of the points y (m, 2) to the convex polygon of vertices P (k, 2), 0 inside."""
+    A, B = P, np.roll(P, -1, axis=0)                                     # edges A_e -> B_e
+    AB = B - A
+    t = np.clip(np.einsum("mke,ke->mk", y[:, None, :] - A[None], AB) / np.sum(AB**2, axis=1), 0.0, 1.0)
+    nearest = A[None] + t[..., None] * AB[None]                           # (m, k, 2)
+    d = np.min(np.linalg.norm(y[:, None, :] - nearest, axis=2), axis=1)
+    cross = AB[None, :, 0] * (y[:, None, 1] - A[None, :, 1]) - AB[None, :, 1] * (y[:, None, 0] - A[None, :, 0])
+    inside = np.all(cross >= 0, axis=1) | np.all(cross <= 0, axis=1)
+    return np.where(inside, 0.0, d)
 
 
 def _as_polygon_list(polygon) -> list:

@@ -22,6 +22,7 @@ _CIRCLE_SIDES = 32
 
 _STATE_TARGETS = ("x", "path", "offset", "center", "wave")  # positions; at most one per keyframe
 _REGIONS = ("polygon", "polygons", "rectangles", "circle")  # shape regions; exactly one per keyframe
+_SHAPE_OPTIONS = ("fill", "margin")  # optional numbers of a shape keyframe (ShapeKeyframe's fields)
 
 
 def _keyframe_step(table: _Table, dt: float, n_steps: int, scale: float) -> int:
@@ -183,13 +184,13 @@ def _region(table: _Table) -> list[np.ndarray]:
 
 
 def _shape_keyframe(table: _Table, model, x0, step: int, weight: float):
-    """The selected ``particles`` lie inside a region, placed in 3-D by ``plane``; optional ``fill``."""
+    """The selected ``particles`` lie inside a region, placed in 3-D by ``plane``; optional ``fill``, ``margin``."""
     sel = _selection(table, model, x0)
     polys = _region(table)
     plane = table.array("plane", None, ndim=2)
     if plane is not None and plane.shape != (3, 3):
         table.fail("plane", f"{table.what} plane must be [origin, axis_1, axis_2], each 3 numbers")
-    more = {"fill": float(table.get("fill", kind="real"))} if "fill" in table else {}
+    more = {key: float(table.get(key, kind="real")) for key in _SHAPE_OPTIONS if key in table}
     return _call(table, None, ShapeKeyframe, step, polys, weight,
                  None if plane is None else tuple(plane), sel, **more)
 
@@ -201,7 +202,7 @@ _COMMON_KEYS = ["type", "step", "time", "weight"]
 _KEYFRAME_TYPES = {
     "state": (_COMMON_KEYS + ["particles", *_STATE_TARGETS, "v"], _state_keyframe),
     "center_of_mass": (_COMMON_KEYS + ["target", "velocity"], _center_of_mass_keyframe),
-    "shape": (_COMMON_KEYS + ["particles", *_REGIONS, "sides", "plane", "fill"], _shape_keyframe),
+    "shape": (_COMMON_KEYS + ["particles", *_REGIONS, "sides", "plane", *_SHAPE_OPTIONS], _shape_keyframe),
 }
 
 
