@@ -19,6 +19,11 @@ loaded, so they are exactly what a scenario file can say:
 * ``quadratic``: ``margin = 0``, ``fill = 0``: the zero-inside, quadratic-outside
   penalty of the seed (the default before issue 13).
 * ``margin=δ``, ``fill=f``, or both (``margin=0.1,fill=0.5``).
+* ``staged``: continuation through ``[[stages]]``: 100 iterations on the first
+  keyframe alone, then 150 on all of them (250 in all; combine it with the others,
+  e.g. ``quadratic,staged``).
+* ``starts=K``: multi-start, K solves of 250 / K iterations each (from u0 = 0 and
+  from K − 1 random controls of 0.05 N), keeping the lowest φ.
 
     python benchmarks/flock_shapes.py                                  # everything (about 30 solves)
     python benchmarks/flock_shapes.py --scenario flock_shapes --seeds 0 1 2 --variants default quadratic
@@ -49,6 +54,10 @@ SCENARIOS = {"flock_shapes": ROOT / "examples" / "scenarios" / "flock_shapes.tom
 VARIANTS = ("shipped", "default", "quadratic", "fill=0.5", "margin=0.1", "margin=0.2")
 #: The optional keys of a shape table that a variant sets or removes.
 SHAPE_OPTIONS = ("fill", "margin")
+#: Keys a variant may also set on every shape table (they are not removed by "default").
+OTHER_KEYS = ("weight",)
+STAGED_FIRST = 100  # iterations of the first stage of the "staged" variant (of the 250 in all)
+PERTURBATION = 0.05  # [N]: standard deviation of the perturbed starts of the "starts=K" variant
 TOLERANCE = 0.1  # [m]: an agent counts as in the shape when it is this close to the region
 
 
@@ -59,20 +68,29 @@ def variant_text(text: str, variant: str, seed: int, velocity: list[float] | Non
     doc.setdefault("model", {})["seed"] = int(seed)
     if velocity is not None:
         doc.setdefault("initial_state", {})["velocity"] = [float(v) for v in velocity]
-    if variant != "shipped":
-        settings = {"fill": 0.0, "margin": 0.0} if variant == "quadratic" else {}
-        if variant not in ("default", "quadratic"):
-            for item in variant.split(","):
-                key, _, value = item.partition("=")
-                if key not in SHAPE_OPTIONS or not value:
-                    raise SystemExit(f"unknown variant {variant!r}: give shipped, default, quadratic or "
-                                     f"key=value pairs of {', '.join(SHAPE_OPTIONS)} joined by commas")
-                settings[key] = float(value)
-        for table in doc.get("keyframes", []):
-            if table.get("type") == "shape":
-                for key in SHAPE_OPTIONS:
-                    table.pop(key, None)
-                table.update(settings)
+    tokens = variant.split(",")
+    if "shipped" in tokens:
+        return dumps(doc)
+    settings = {}
+    for token in tokens:
+        key, _, value = token.partition("=")
+        if token == "quadratic":
+            settings.update(fill=0.0, margin=0.0)
+        elif token == "staged":     # continuation: the first keyframe alone, then all of them
+            doc["stages"] = [{"name": "first keyframe", "keyframes": [1], "max_iter": STAGED_FIRST}]
+            doc.setdefault("solver", {})["max_iter"] = doc.get("solver", {}).get("max_iter", 250) - STAGED_FIRST
+        elif key == "starts":       # multi-start: handled by run_one
+            pass
+        elif key in SHAPE_OPTIONS + OTHER_KEYS and value:
+            settings[key] = float(value)
+        elif token != "default":
+            raise SystemExit(f"unknown variant {variant!r}: give shipped, or default, quadratic, staged and "
+                             f"key=value pairs of {', '.join(SHAPE_OPTIONS + OTHER_KEYS)} joined by commas")
+    for table in doc.get("keyframes", []):
+        if table.get("type") == "shape":
+            for key in SHAPE_OPTIONS:
+                table.pop(key, None)
+            table.update(settings)
     return dumps(doc)
 
 
@@ -83,11 +101,22 @@ def run_one(name: str, variant: str, seed: int, velocity, smoke: bool, max_iter:
                                       check_smoke=False)
     problem = scenario.problem
     options = {} if max_iter is None else {"max_iter": max_iter}
+    starts = [int(t.partition("=")[2]) for t in variant.split(",") if t.startswith("starts=")]
     start = time.perf_counter()
-    stages, u0 = ocp.scenario.solve_stages(scenario, **options)
-    sol = ocp.solve(problem, scenario.solver(**options), u0=u0)
+    if starts:      # multi-start: K solves sharing the budget, from u0 = 0 and K − 1 perturbed starts
+        k = starts[0]
+        budget = (max_iter or scenario.solver().max_iter) // k
+        rng = np.random.default_rng(seed)
+        solutions = [ocp.solve(problem, scenario.solver(max_iter=budget),
+                               u0=None if j == 0 else PERTURBATION * rng.standard_normal(problem.u_shape))
+                     for j in range(k)]
+        sol = min(solutions, key=lambda s: s.objective)
+        iterations = sum(s.iterations for s in solutions)
+    else:
+        stages, u0 = ocp.scenario.solve_stages(scenario, **options)
+        sol = ocp.solve(problem, scenario.solver(**options), u0=u0)
+        iterations = sol.iterations + sum(s.iterations for s in stages)
     wall = time.perf_counter() - start
-    iterations = sol.iterations + sum(s.iterations for s in stages)
     shares = [float(np.mean(kf.distance(sol.x[kf.step]) <= TOLERANCE)) for kf in problem.keyframes
               if isinstance(kf, ocp.ShapeKeyframe)]
     worst = max(float(kf.distance(sol.x[kf.step]).max()) for kf in problem.keyframes
@@ -112,10 +141,11 @@ def main(argv=None) -> list[dict]:
                     help="initial velocity [m/s] instead of the scenario's (another kind of start)")
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS))
     ap.add_argument("--max-iter", type=int, default=None, help="default: the scenario's (250)")
+    ap.add_argument("--smoke", action="store_true", help="the scenarios' smoke sizes")
     ap.add_argument("--quick", action="store_true", help="smoke sizes, seed 0, variants shipped and default")
     args = ap.parse_args(argv)
     if args.quick:
-        args.seeds, args.variants = [0], ["shipped", "default"]
+        args.seeds, args.variants, args.smoke = [0], ["shipped", "default"], True
     load = os.getloadavg()
     print(f"# flock shapes: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; within = within {TOLERANCE} m of the region")
@@ -126,7 +156,7 @@ def main(argv=None) -> list[dict]:
     for name in args.scenario:
         for seed in args.seeds:
             for variant in args.variants:
-                row = run_one(name, variant, seed, args.velocity, args.quick, args.max_iter)
+                row = run_one(name, variant, seed, args.velocity, args.smoke, args.max_iter)
                 print_row(row)
                 rows.append(row)
     load = os.getloadavg()

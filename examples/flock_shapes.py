@@ -5,8 +5,11 @@
 # collision avoidance, velocity matching, flock centering and wander are steered
 # by the smallest control forces so that at one keyframe every agent is inside
 # a square, and at a later keyframe inside a cross. The shape term sums a smooth
-# penalty on each agent's distance outside the region (ocp.ShapeKeyframe); the
-# cross is a union of two rectangles, and ``fill`` spreads the agents over it.
+# penalty on each agent's distance outside the region (ocp.ShapeKeyframe), which
+# starts a small margin inside the edges, and draws the agents' spread to the
+# region's (``fill``); the cross is a union of two rectangles. With these defaults
+# at least 95 % of the agents end within 0.1 m of each shape within the
+# scenario's 250 iterations (benchmarks/flock_shapes.py).
 #
 # The problem is defined once, in examples/scenarios/flock_shapes.toml; the
 # command line runs the same file (``python -m ocp run ...``).

@@ -168,15 +168,16 @@ class ShapeKeyframe(Keyframe):
             return np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
         return self.plane
 
-    def region_moments(self) -> tuple[np.ndarray, np.ndarray]:
-        """(μ_R (2,), Σ_R (2, 2)): mean and covariance of the uniform distribution on the region."""
+    def region_moments(self, inset: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """(μ_R (2,), Σ_R (2, 2)): mean and covariance of the uniform distribution on the region
+        (on the union of its polygons each shrunk by ``inset`` [m])."""
         allv = np.vstack(self.polygons)
         lo, hi = allv.min(0), allv.max(0)
         g = (np.arange(REGION_GRID) + 0.5) / REGION_GRID
         Y = np.stack(np.meshgrid(lo[0] + g * (hi[0] - lo[0]), lo[1] + g * (hi[1] - lo[1])), -1).reshape(-1, 2)
         inside = np.zeros(len(Y), bool)
         for h in self.halfplanes:
-            inside |= np.all(Y @ h[:, :2].T - h[:, 2] <= 0, axis=1)
+            inside |= np.all(Y @ h[:, :2].T - h[:, 2] + inset <= 0, axis=1)
         Y = Y[inside]
         return Y.mean(0), np.cov(Y.T, bias=True)
 

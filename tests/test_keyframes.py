@@ -9,6 +9,8 @@ import models
 import ocp
 
 SQUARE = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]])
+#: The seed's pure outside-distance penalty (the defaults add a margin and a fill term; tests/test_shapes.py).
+SEED = {"fill": 0.0, "margin": 0.0}
 CROSS = [np.array([[-3.0, -0.5], [3.0, -0.5], [3.0, 0.5], [-3.0, 0.5]]),
          np.array([[-0.5, -3.0], [0.5, -3.0], [0.5, 3.0], [-0.5, 3.0]])]
 
@@ -24,32 +26,32 @@ def phi_at(x, keyframe, dim=2, v=None):
 
 def test_shape_penalty_is_zero_inside_and_squared_distance_outside():
     inside = np.array([[0.5, 0.5], [1.9, 1.2], [1.0, 1.0]])
-    phi, err = phi_at(inside, ocp.ShapeKeyframe(0, SQUARE))
+    phi, err = phi_at(inside, ocp.ShapeKeyframe(0, SQUARE, **SEED))
     assert phi == 0.0 and err[0] == 0.0
     # outside along an edge (distance 0.5) and beyond a right-angled corner (0.3, 0.4 -> 0.5)
     outside = np.array([[2.5, 1.0], [-0.3, -0.4]])
-    phi, err = phi_at(outside, ocp.ShapeKeyframe(0, SQUARE, weight=2.0))
+    phi, err = phi_at(outside, ocp.ShapeKeyframe(0, SQUARE, weight=2.0, **SEED))
     assert phi == pytest.approx(0.5 * 4.0 * (0.25 + 0.25))
     assert err[0] == pytest.approx(0.5)  # RMS outside distance
 
 
 def test_shape_accepts_clockwise_vertices():
     x = np.array([[2.5, 1.0]])
-    assert phi_at(x, ocp.ShapeKeyframe(0, SQUARE[::-1]))[0] == pytest.approx(0.125)
+    assert phi_at(x, ocp.ShapeKeyframe(0, SQUARE[::-1], **SEED))[0] == pytest.approx(0.125)
 
 
 def test_union_of_polygons_is_zero_in_every_arm_and_near_min_outside():
     arms = np.array([[2.5, 0.0], [0.0, -2.5], [0.0, 0.0]])
-    assert phi_at(arms, ocp.ShapeKeyframe(0, CROSS))[0] == 0.0
+    assert phi_at(arms, ocp.ShapeKeyframe(0, CROSS, **SEED))[0] == 0.0
     # outside both: distance 1 to the horizontal arm, 2.5 to the vertical one
-    phi, _ = phi_at(np.array([[2.0, 1.5]]), ocp.ShapeKeyframe(0, CROSS))
+    phi, _ = phi_at(np.array([[2.0, 1.5]]), ocp.ShapeKeyframe(0, CROSS, **SEED))
     p1, p2 = 1.0, 1.5**2
     assert phi == pytest.approx(0.5 * p1 * p2 / (p1 + p2), rel=1e-9)
 
 
 def test_shape_in_a_3d_plane():
     plane = (np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
-    kf = ocp.ShapeKeyframe(0, SQUARE, plane=plane)
+    kf = ocp.ShapeKeyframe(0, SQUARE, plane=plane, **SEED)
     x = np.array([[1.0, 1.0, 1.0], [1.0, 1.0, 1.5], [3.0, 1.0, 1.0]])
     phi, _ = phi_at(x, kf, dim=3)
     assert phi == pytest.approx(0.5 * (0.0 + 0.25 + 1.0))
@@ -82,7 +84,7 @@ def test_changing_a_target_reuses_the_structure():
 
 
 def test_fill_term_is_zero_for_agents_spread_like_the_region_and_positive_when_crowded():
-    kf = ocp.ShapeKeyframe(0, SQUARE, fill=1.0)
+    kf = ocp.ShapeKeyframe(0, SQUARE, fill=1.0, margin=0.0)
     mu, cov = kf.region_moments()
     np.testing.assert_allclose(mu, [1.0, 1.0], atol=1e-9)
     np.testing.assert_allclose(cov, np.diag([1 / 3, 1 / 3]), atol=1e-5)  # side²/12
@@ -90,5 +92,5 @@ def test_fill_term_is_zero_for_agents_spread_like_the_region_and_positive_when_c
     spread = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
     assert phi_at(spread, kf)[0] < 1e-3
     crowded = 0.1 * (spread - 1.0) + 1.0  # all inside, but in the middle
-    assert phi_at(crowded, ocp.ShapeKeyframe(0, SQUARE))[0] == 0.0
+    assert phi_at(crowded, ocp.ShapeKeyframe(0, SQUARE, **SEED))[0] == 0.0
     assert phi_at(crowded, kf)[0] > 1.0

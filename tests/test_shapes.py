@@ -87,6 +87,15 @@ def test_margin_is_a_parameter_not_structure():
     assert ta.shape == tb.shape and np.count_nonzero(ta != tb) == 1
 
 
+def test_packed_shapes_keep_their_own_margins():
+    """Two shapes of one structure are one mapped term (PACK_MIN = 2); each keeps its δ."""
+    x = np.array([[3.9, 1.0], [4.5, 1.0]])
+    keyframes = [ocp.ShapeKeyframe(0, RECT, fill=0.0, margin=0.25), ocp.ShapeKeyframe(0, RECT, fill=0.0, margin=0.0)]
+    problem = ocp.KeyframeProblem(models.FreeParticles(2, 2), x, np.zeros_like(x), 1, 0.1, keyframes, alpha=0.0)
+    expected = 0.5 * (0.15**2 + 0.75**2) + 0.5 * 0.5**2
+    assert problem.objective(np.zeros(problem.n_controls)) == pytest.approx(expected, rel=1e-12)
+
+
 # ---------------------------------------------------------------------------- gradients
 @pytest.mark.parametrize("fill", [0.0, 1.0])
 @pytest.mark.parametrize("region", ["rect", "cross"])
