@@ -29,7 +29,7 @@ REGION_GRID = 400
 #: Default ``fill`` f: the weight of the moment-matching term (benchmarks/flock_shapes.py).
 DEFAULT_FILL = 1.0
 #: Default ``margin`` δ [m], how far inside the edges the penalty starts ...
-DEFAULT_MARGIN = 0.1
+DEFAULT_MARGIN = 0.05
 #: ... but at most this share of the smallest polygon's inradius (so small shapes keep most of their area).
 MARGIN_SHARE = 0.25
 
