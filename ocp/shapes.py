@@ -1,9 +1,10 @@
 """Shape keyframes: agents inside a 2-D region, the seed's "form a square, then a cross".
 
 A region is a union of convex polygons, each stored as half-planes n_e·y <= c_e.
-The penalty of a point is zero inside and a smooth squared distance outside; a
-union combines its polygons' penalties so that being inside any one of them is
-enough (see :class:`ShapeKeyframe`). In 3-D the region lies in a plane, its
+The penalty of a point is zero inside and a smooth squared distance outside,
+measured from a small margin inside the edges; a union combines its polygons'
+penalties so that being inside any one of them is enough, and a fill term spreads
+the agents over the region (see :class:`ShapeKeyframe`). In 3-D the region lies in a plane, its
 ``frame``.
 """
 
