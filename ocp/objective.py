@@ -1,13 +1,20 @@
 """The objective φ and its parameters.
 
     φ(u, Q) = ½ Σ_{n=0}^{N} ‖W_n (q_n − q*_n)‖² + ½ α Σ_{n=0}^{N−1} ‖C_n u‖²
-            = ½ Σ_k w_k² c_k(q_{n_k}) + ½ α · effort(u)
+              + ½ β Σ_{n=0}^{N−2} ‖C_{n+1} u − C_n u‖²
+            = ½ Σ_k w_k² c_k(q_{n_k}) + ½ α · effort(u) + ½ β · roughness(u)
 
-with one term per keyframe k (see :mod:`ocp.keyframes`). Everything that a user
-may change without changing the problem's structure is a *parameter*, packed in
-one vector p (layout :class:`ParameterLayout`):
+with one term per keyframe k (see :mod:`ocp.keyframes`). The last term is the
+smoothness of the control forces (β = ``smoothness``, in the units of α): it
+penalises the change of every particle's control force from one step to the next,
+so that the forces rise and fall gently instead of jerking the particles between
+keyframes. A force that varies on a time scale T changes by about (dt/T)·|f| per
+step, so β ≈ α·(T/dt)² weighs its changes as much as the force itself.
 
-    p = [q_0 (n_state), α (1), w_1 … w_K (K), targets of keyframe 1, …, K]
+Everything that a user may change without changing the problem's structure is a
+*parameter*, packed in one vector p (layout :class:`ParameterLayout`):
+
+    p = [q_0 (n_state), α (1), β (1), w_1 … w_K (K), targets of keyframe 1, …, K]
 
 so that the built (and compiled) Functions take (u, p) and never need rebuilding
 when x0, v0, α, a weight or a target changes.
@@ -20,8 +27,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-__all__ = ["ParameterLayout", "Parameters", "applied_forces", "keyframe_costs", "objective",
-           "objective_of_states"]
+__all__ = ["ParameterLayout", "Parameters", "applied_forces", "control_roughness", "keyframe_costs",
+           "objective", "objective_of_states"]
 
 
 @dataclass(frozen=True)
@@ -39,9 +46,12 @@ class ParameterLayout:
     def n_keyframes(self) -> int:
         return len(self.target_sizes)
 
+    #: Scalars between q_0 and the weights: α and β.
+    N_SCALARS = 2
+
     @property
     def size(self) -> int:
-        return self.n_state + 1 + self.n_keyframes + sum(self.target_sizes)
+        return self.n_state + self.N_SCALARS + self.n_keyframes + sum(self.target_sizes)
 
     @property
     def q0(self) -> slice:
@@ -52,15 +62,22 @@ class ParameterLayout:
         return self.n_state
 
     @property
+    def smoothness(self) -> int:
+        """Index of β, the weight of the control forces' change between steps."""
+        return self.n_state + 1
+
+    @property
     def weights(self) -> slice:
-        return slice(self.n_state + 1, self.n_state + 1 + self.n_keyframes)
+        start = self.n_state + self.N_SCALARS
+        return slice(start, start + self.n_keyframes)
 
     def target(self, k: int) -> slice:
-        start = self.n_state + 1 + self.n_keyframes + sum(self.target_sizes[:k])
+        start = self.n_state + self.N_SCALARS + self.n_keyframes + sum(self.target_sizes[:k])
         return slice(start, start + self.target_sizes[k])
 
-    def pack(self, q0, alpha, weights, targets) -> np.ndarray:
-        return np.concatenate([np.asarray(q0, float).ravel(), [float(alpha)],
+    def pack(self, q0, alpha, weights, targets, smoothness=0.0) -> np.ndarray:
+        """p (size,) from q_0 (n_state,), α, the weights (K,), the targets and β (default 0)."""
+        return np.concatenate([np.asarray(q0, float).ravel(), [float(alpha), float(smoothness)],
                                np.asarray(weights, float).ravel()]
                               + [np.asarray(t, float).ravel() for t in targets])
 
@@ -125,11 +142,12 @@ def _packed_costs(Q_all, p, layout: ParameterLayout, group, members, model, mass
     return ca.reshape(cost.map(len(group))(columns, targets), len(group), 1)
 
 
-def objective(Q_all, effort, p, layout: ParameterLayout, keyframes, model):
-    """φ = ½ Σ_k w_k² c_k + ½ α effort (MX scalar)."""
+def objective(Q_all, effort, p, layout: ParameterLayout, keyframes, model, roughness=0.0):
+    """φ = ½ Σ_k w_k² c_k + ½ α effort + ½ β roughness (MX scalar)."""
     w = p[layout.weights]
     c = keyframe_costs(Q_all, p, layout, keyframes, model)
-    return 0.5 * ca.dot(w**2, c) + 0.5 * p[layout.alpha] * effort
+    return (0.5 * ca.dot(w**2, c) + 0.5 * p[layout.alpha] * effort
+            + 0.5 * p[layout.smoothness] * roughness)
 
 
 #: The former name of :class:`ParameterLayout`.
@@ -148,12 +166,26 @@ def applied_forces(problem, u):
     return forces if problem.exogenous is None else forces + ca.DM(problem.exogenous)
 
 
+def control_roughness(forces):
+    """Σ_{n=0}^{N−2} ‖f_{n+1} − f_n‖² [N²] of the control forces F = [C_0 u … C_{N−1} u] (rows, N).
+
+    Zero for N = 1 (no change to penalise). Works on MX, SX or a numpy array.
+    """
+    if forces.shape[1] < 2:
+        return 0.0 if isinstance(forces, np.ndarray) else ca.MX(0.0)
+    change = forces[:, 1:] - forces[:, :-1]
+    return float(np.sum(change**2)) if isinstance(forces, np.ndarray) else ca.sumsqr(change)
+
+
 def objective_of_states(problem, Q_all, u, p):
     """φ(u, Q) from the states Q_all = [q_0 … q_N] (n_state, N+1), the flat controls u and p (MX scalar).
 
     Single shooting passes the rollout's states, multiple shooting its state
-    variables, the adjoint reference a symbol: the same φ in all three.
+    variables, the adjoint reference a symbol: the same φ in all three. The
+    smoothness term reads the control forces C_n u only (not the model's
+    exogenous forces e_n), so it needs no state and checkpointing is unaffected.
     """
     model = problem.model
     effort = problem.controls.effort(u, problem.n_steps, model.n_particles, model.dim)
-    return objective(Q_all, effort, p, problem.layout, problem.keyframes, model)
+    roughness = control_roughness(problem.controls.forces(u, problem.n_steps, model.n_particles, model.dim))
+    return objective(Q_all, effort, p, problem.layout, problem.keyframes, model, roughness)

@@ -1,6 +1,7 @@
 """The keyframe control problem: model, initial state, horizon, keyframes and α.
 
     minimise_u  φ(u, Q) = ½ Σ_{n=0}^{N} ‖W_n (q_n − q*_n)‖² + ½ α Σ_{n=0}^{N−1} ‖C_n u‖²
+                          + ½ β Σ_{n=0}^{N−2} ‖C_{n+1} u − C_n u‖²
     subject to  q_{n+1} = f(q_n, C_n u),  q_0 = (x_0, v_0)
 
 The states are eliminated by the rollout (:mod:`ocp.rollout`), so φ is a
@@ -95,6 +96,9 @@ class KeyframeProblem:
     dt : step size [s] > 0.
     keyframes : non-empty sequence of :class:`ocp.Keyframe` (steps in 0..N).
     alpha : α >= 0, the weight of the control effort.
+    smoothness : β >= 0, the weight of the change of the control forces between
+        steps, ½ β Σ_n ‖C_{n+1} u − C_n u‖² (default 0, off; see :mod:`ocp.objective`).
+        A parameter in p like α: changing it never rebuilds or recompiles.
     u_bounds : None or (lower, upper), each a scalar or an array broadcast to
         the shape of u (use ±inf for no bound); used by both solvers.
     controls : the control map C (default :class:`ocp.PerParticleForces`).
@@ -136,7 +140,7 @@ class KeyframeProblem:
     def __init__(self, model, x0, v0, n_steps: int, dt: float, keyframes: Sequence[Keyframe],
                  alpha: float = 1e-3, u_bounds=None, controls: ControlMap | None = None,
                  base: int = 10, force_limit: float | None = None, checkpoints="auto",
-                 memory_budget: float | None = None):
+                 memory_budget: float | None = None, smoothness: float = 0.0):
         if not isinstance(model, ParticleModel):
             missing = [a for a in ("n_particles", "dim", "masses", "n_state", "step_function")
                        if not hasattr(model, a)]
@@ -150,6 +154,7 @@ class KeyframeProblem:
         self.n_steps = _checks.integer("n_steps", n_steps, minimum=1)
         self.dt = _checks.real("dt", dt, positive=True)
         self.alpha = _checks.real("alpha", alpha, nonnegative=True)
+        self.smoothness = _checks.real("smoothness", smoothness, nonnegative=True)
         self.base = _checks.integer("base", base, minimum=2, maximum=MAX_BASE)
         self.x0 = _checks.array("x0", x0, (n, d))
         self.v0 = _checks.array("v0", v0, (n, d))
@@ -179,7 +184,7 @@ class KeyframeProblem:
         targets = [kf.target_vector(model) for kf in keyframes]
         self.layout = ParameterLayout(model.n_state, tuple(t.size for t in targets))
         self.parameters = self.layout.pack(pack_state(self.x0, self.v0), self.alpha,
-                                           [kf.weight for kf in keyframes], targets)
+                                           [kf.weight for kf in keyframes], targets, self.smoothness)
         self.exogenous = _exogenous_forces(model, self.n_steps, self.dt)
         _warn_if_unstable(model, self.dt)
         self.checkpoints, self.memory_budget = checkpoint_setting(checkpoints, memory_budget, self.n_steps)
@@ -357,7 +362,8 @@ class KeyframeProblem:
                     u_bounds=None if self.u_bounds is None else (self.u_bounds[0].reshape(self.u_shape),
                                                                   self.u_bounds[1].reshape(self.u_shape)),
                     controls=self.controls, base=self.base, force_limit=self.force_limit,
-                    checkpoints=self.checkpoints, memory_budget=self.memory_budget)
+                    checkpoints=self.checkpoints, memory_budget=self.memory_budget,
+                    smoothness=self.smoothness)
         unknown = set(changes) - set(args)
         if unknown:
             key = sorted(unknown)[0]
@@ -369,7 +375,8 @@ class KeyframeProblem:
         m = self.model
         return (f"KeyframeProblem({type(m).__name__}: {m.n_particles} particles in {m.dim}-D, "
                 f"n_steps={self.n_steps}, dt={self.dt}, {len(self.keyframes)} keyframes, "
-                f"alpha={self.alpha}, n_controls={self.n_controls})")
+                f"alpha={self.alpha}{f', smoothness={self.smoothness}' if self.smoothness else ''}, "
+                f"n_controls={self.n_controls})")
 
 
 # ---------------------------------------------------------------------------- checks at construction

@@ -8,7 +8,7 @@ Problems
 --------
 free_particles : linear dynamics (free particles with gravity and drag), every keyframe kind
     that applies to them; φ is quadratic in u for every linear control map.
-lq : the linear–quadratic problem with its closed-form optimum u*, φ*.
+lq : the linear–quadratic problem with its closed-form optimum u*, φ* (optionally with smoothness β).
 shape_flock : a small flock with shape, centre-of-mass and velocity keyframes (2-D or 3-D).
 path_flock : a flock steered through two centre-of-mass keyframes.
 cloth : a 3×3 cloth pulled sideways (either integrator).
@@ -96,10 +96,13 @@ def free_particles(dim=2, *, n_steps=12, controls=None, seed=7, alpha=1e-2, **kw
 LQ_STEPS, LQ_DT, LQ_ALPHA = 12, 0.1, 1e-2
 
 
-def _lq_closed_form(masses, x0, v0, keyframes):
+def _lq_closed_form(masses, x0, v0, keyframes, smoothness=0.0):
     """u*, φ* of the LQ problem from the explicit solution of free motion (no rollout involved).
 
     x_{i,k} = x_{i,0} + k·dt·v_{i,0} + Σ_{n<k} dt²(k − n)/m_i · u_{n,i},   v_{i,k} = v_{i,0} + Σ_{n<k} dt/m_i · u_{n,i}
+
+    The smoothness term ½ β Σ_n ‖u_{n+1} − u_n‖² is ½ β ‖D u‖² with D the (N−1, N) first
+    difference in time (applied to every particle and coordinate): it adds β DᵀD to the Hessian.
     """
     N, dt = LQ_STEPS, LQ_DT
     n, d = x0.shape
@@ -121,22 +124,27 @@ def _lq_closed_form(masses, x0, v0, keyframes):
                     rhs.append(free - target[a, c])
                     weights.append(kf.weight**2)
     A, b, W2 = np.array(rows), np.array(rhs), np.diag(weights)
-    H = A.T @ W2 @ A + LQ_ALPHA * np.eye(A.shape[1])
+    D = np.kron(np.diff(np.eye(N), axis=0), np.eye(n * d))          # (u_{n+1} − u_n) for n < N−1
+    H = A.T @ W2 @ A + LQ_ALPHA * np.eye(A.shape[1]) + smoothness * D.T @ D
     u = np.linalg.solve(H, -A.T @ W2 @ b)
-    phi = 0.5 * np.sum(np.array(weights) * (A @ u + b) ** 2) + 0.5 * LQ_ALPHA * u @ u
+    phi = (0.5 * np.sum(np.array(weights) * (A @ u + b) ** 2) + 0.5 * LQ_ALPHA * u @ u
+           + 0.5 * smoothness * np.sum((D @ u) ** 2))
     return u.reshape(N, n, d), phi
 
 
-def lq():
-    """(problem, u*, φ*): two free particles without gravity or drag, φ* and u* in closed form."""
+def lq(smoothness=0.0):
+    """(problem, u*, φ*): two free particles without gravity or drag, φ* and u* in closed form.
+
+    smoothness : β of the problem (and of the closed form); 0 by default.
+    """
     rng = np.random.default_rng(7)
     masses = np.array([1.0, 2.5])
     model = models.FreeParticles(2, 2, mass=masses)
     x0, v0 = rng.normal(size=(2, 2)), rng.normal(size=(2, 2))
     kfs = [ocp.StateKeyframe(5, x=rng.normal(size=(2, 2)), weight=3.0),
            ocp.StateKeyframe(LQ_STEPS, x=rng.normal(size=(1, 2)), v=np.zeros((1, 2)), particles=[1], weight=2.0)]
-    problem = ocp.KeyframeProblem(model, x0, v0, LQ_STEPS, LQ_DT, kfs, alpha=LQ_ALPHA)
-    u_star, phi_star = _lq_closed_form(masses, x0, v0, kfs)
+    problem = ocp.KeyframeProblem(model, x0, v0, LQ_STEPS, LQ_DT, kfs, alpha=LQ_ALPHA, smoothness=smoothness)
+    u_star, phi_star = _lq_closed_form(masses, x0, v0, kfs, smoothness)
     return problem, u_star, phi_star
 
 

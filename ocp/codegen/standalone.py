@@ -117,6 +117,7 @@ def _readme(problem: KeyframeProblem, name: str) -> str:
     L = problem.layout
     rows = [f"| q_0 = [x_0; v_0] | {L.q0.start} | {L.n_state} |",
             f"| α | {L.alpha} | 1 |",
+            f"| β (smoothness) | {L.smoothness} | 1 |",
             f"| weights w_1…w_K | {L.weights.start} | {L.n_keyframes} |"]
     for k, kf in enumerate(problem.keyframes):
         s = L.target(k)

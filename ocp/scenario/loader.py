@@ -27,7 +27,7 @@ from .model_tables import _read_initial_state, _read_model
 from .smoke import _apply_smoke, _check_smoke, _keyframe_scale, smoke_enabled
 from .stages import Stage, _read_stages
 
-_TOP_KEYS = ["name", "description", "n_steps", "dt", "alpha", "model", "initial_state", "controls",
+_TOP_KEYS = ["name", "description", "n_steps", "dt", "alpha", "smoothness", "model", "initial_state", "controls",
              "keyframes", "stages", "solver", "output", "smoke"]
 _DEFAULT_SOLVER = "lbfgs"
 MAX_SCENARIO_BYTES = 16 * 2**20  # a scenario is a few kB of text; refuse what cannot be one
@@ -204,13 +204,14 @@ def _build_problem(ctx: _Context, data: dict, keyframe_scale: float):
     """
     top = _Table(ctx, data, (), _TOP_KEYS, "the top level")
     n_steps, dt, alpha = _read_horizon(top)
+    smoothness = _read_smoothness(top)
     model_type, model = _read_model(ctx, top)
     x0, v0 = _read_initial_state(ctx, top, model_type, model)
     controls, bounds, force_limit = _read_controls(ctx, top, model, x0)
     keyframes = _read_keyframes(ctx, top, model, x0, dt, n_steps, keyframe_scale)
     try:
         problem = KeyframeProblem(model, x0, v0, n_steps, dt, keyframes, alpha=alpha, u_bounds=bounds,
-                                  controls=controls, force_limit=force_limit)
+                                  controls=controls, force_limit=force_limit, smoothness=smoothness)
     except (TypeError, ValueError) as exc:
         ctx.fail((), f"the problem could not be built: {exc}")
     return model, problem
@@ -234,6 +235,15 @@ def _read_horizon(top: _Table) -> tuple[int, float, float]:
     if dt <= 0:
         top.fail("dt", f"dt must be > 0 [s], got {dt}")
     return n_steps, float(dt), float(alpha)
+
+
+def _read_smoothness(top: _Table) -> float:
+    """β ≥ 0, the weight of the control forces' change between steps (top-level ``smoothness``, default 0)."""
+    smoothness = top.get("smoothness", 0.0, "real")
+    if smoothness < 0:
+        top.fail("smoothness", f"smoothness must be >= 0 (β, the weight of the change of the control "
+                               f"forces between steps; 0 turns it off), got {smoothness}")
+    return float(smoothness)
 
 
 def _read_solver(ctx: _Context, top: _Table) -> tuple[str, dict]:
