@@ -35,7 +35,8 @@ import ocp
 
 SCENARIO = Path(__file__).resolve().parent.parent / "examples" / "scenarios" / "cloth_free_edge.toml"
 
-#: name -> changes to the scenario's problem. "before" is the shot as first shipped (α = 1e-5, no β).
+#: name -> changes to the scenario's problem. "before" is the shot as first shipped (α = 1e-5, no β);
+#: the scenario now ships "alpha-1e-3+smooth-1e-1".
 SETTINGS = {
     "before": dict(alpha=1e-5, smoothness=0.0),
     "alpha-1e-4": dict(alpha=1e-4, smoothness=0.0),
@@ -44,6 +45,11 @@ SETTINGS = {
     "smooth-1e-2": dict(alpha=1e-5, smoothness=1e-2),
     "smooth-1e-1": dict(alpha=1e-5, smoothness=1e-1),
     "alpha-1e-4+smooth-1e-2": dict(alpha=1e-4, smoothness=1e-2),
+    "alpha-1e-2": dict(alpha=1e-2, smoothness=0.0),
+    "alpha-1e-3+smooth-1e-1": dict(alpha=1e-3, smoothness=1e-1),
+    "alpha-1e-3+smooth-1": dict(alpha=1e-3, smoothness=1.0),
+    "smooth-1": dict(alpha=1e-5, smoothness=1.0),
+    "alpha-1e-2+smooth-1e-1": dict(alpha=1e-2, smoothness=1e-1),
     "spline-13": dict(alpha=1e-5, smoothness=0.0, controls=ocp.SplineForces(13)),
 }
 

@@ -16,6 +16,13 @@
 # 0.15 sin(2π s) m along y), the V a ``path`` through (0, 0.15), (0.5, −0.15)
 # and (1, 0.15) m.
 #
+# Between the keyframes the motion should look natural: the scenario's
+# ``smoothness`` β penalises the change of every control force from one step to
+# the next (½ β Σ_n ‖C_{n+1} u − C_n u‖²), so the forces rise and fall gently and
+# the free corners do not fly up and snap back at a keyframe. The last row of the
+# picture shows the bottom corners' height and the largest control force against
+# a particle's weight over time (benchmarks/in_betweens.py measures the settings).
+#
 # Run it: ``python examples/cloth_free_edge.py`` (``OCP_SMOKE=1`` for a small version).
 # It writes PNG pictures and an animated GIF.
 
@@ -39,10 +46,10 @@ def pictures(problem, cloth, sol, out: Path) -> list[Path]:
 
     out.mkdir(parents=True, exist_ok=True)
     edge = np.asarray(problem.keyframes[0].selection(cloth))  # the free bottom row
-    fig = Figure(figsize=(12, 7.5))
+    fig = Figure(figsize=(12, 10.5))
     uncontrolled = problem.simulate()
     for col, (kf, name) in enumerate(zip(problem.keyframes, ("sine wave", "V"))):
-        ax = fig.add_subplot(2, 2, col + 1)
+        ax = fig.add_subplot(3, 2, col + 1)
         ax.plot(kf.x[:, 0], kf.x[:, 1], "o--", color="tab:red", mfc="none", label="keyframe x*")
         ax.plot(sol.x[kf.step][edge, 0], sol.x[kf.step][edge, 1], ".-", color="tab:blue", label="controlled")
         ax.plot(uncontrolled.x[kf.step][edge, 0], uncontrolled.x[kf.step][edge, 1], "-", color="0.6",
@@ -53,7 +60,7 @@ def pictures(problem, cloth, sol, out: Path) -> list[Path]:
         ax.set_aspect("equal")
         ax.set_ylim(-0.35, 0.35)
         ax.legend(fontsize=8, loc="upper right")
-        ax3 = fig.add_subplot(2, 2, col + 3, projection="3d")
+        ax3 = fig.add_subplot(3, 2, col + 3, projection="3d")
         X = sol.x[kf.step]
         ax3.plot_trisurf(X[:, 0], X[:, 1], X[:, 2], triangles=cloth.faces, color="tab:blue", alpha=0.75,
                          edgecolor="none")
@@ -63,6 +70,7 @@ def pictures(problem, cloth, sol, out: Path) -> list[Path]:
         ax3.set_zlim(-0.1, 1.1)
         ax3.view_init(elev=20, azim=-70)
         ax3.set_title(f"controlled cloth at t = {kf.step * problem.dt:.2f} s", fontsize=9)
+    in_between_panels(fig, problem, cloth, sol, uncontrolled)
     fig.tight_layout()
     paths = [out / "cloth_free_edge.png"]
     fig.savefig(paths[0], dpi=90)
@@ -72,6 +80,48 @@ def pictures(problem, cloth, sol, out: Path) -> list[Path]:
     paths.append(out / "cloth_free_edge_convergence.png")
     ocp.plotting.plot_convergence({"L-BFGS": sol}, paths[-1])
     return paths
+
+
+def in_betweens(problem, cloth, sol, uncontrolled) -> dict:
+    """How natural the motion between keyframes is (see benchmarks/in_betweens.py).
+
+    corner_rise : max over steps of the bottom corners' height above their uncontrolled height [m].
+    effort_max, effort_rms : max and RMS over steps and particles of ‖C_n u‖_i / (m_i g).
+    """
+    corners = [cloth.index(-1, 0), cloth.index(-1, -1)]
+    rise = float((sol.x[:, corners, 2] - uncontrolled.x[:, corners, 2]).max())
+    forces = problem.controls.apply(sol.u, problem.n_steps, cloth.n_particles, cloth.dim)
+    ratio = np.linalg.norm(forces, axis=2) / (np.asarray(cloth.masses) * np.linalg.norm(cloth.gravity))
+    return {"corner_rise": rise, "effort_max": float(ratio.max()), "effort_rms": float(np.sqrt(np.mean(ratio**2)))}
+
+
+def in_between_panels(fig, problem, cloth, sol, uncontrolled) -> None:
+    """The last row: the bottom corners' height, and the largest control force / weight, over time."""
+    t = np.arange(problem.n_steps + 1) * problem.dt
+    ax = fig.add_subplot(3, 2, 5)
+    for j, style in ((0, "-"), (-1, "--")):
+        i = cloth.index(-1, j)
+        ax.plot(t, sol.x[:, i, 2], style, color="tab:blue", label=f"corner ({'left' if j == 0 else 'right'})")
+    ax.plot(t, uncontrolled.x[:, cloth.index(-1, 0), 2], "-", color="0.6", label="uncontrolled")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("height z [m]")
+    ax.set_title("bottom corners' height (keyframes dotted)", fontsize=10)
+    ax2 = fig.add_subplot(3, 2, 6)
+    forces = problem.controls.apply(sol.u, problem.n_steps, cloth.n_particles, cloth.dim)
+    ratio = np.linalg.norm(forces, axis=2) / (np.asarray(cloth.masses) * np.linalg.norm(cloth.gravity))
+    ax2.plot(t[:-1], ratio.max(axis=1), color="tab:red", label="max over particles")
+    ax2.plot(t[:-1], np.sqrt(np.mean(ratio**2, axis=1)), color="tab:blue", label="RMS over particles")
+    ax2.axhline(1.0, color="0.35", ls="--", lw=1, label="the particle's weight")
+    ax2.set_ylim(0, None)
+    ax2.set_xlabel("time [s]")
+    ax2.set_ylabel("‖C_n u‖ / (m g)")
+    ax2.set_title("control force against weight", fontsize=10)
+    for a in (ax, ax2):
+        for kf in problem.keyframes:
+            a.axvline(kf.step * problem.dt, color="0.6", ls=":", lw=0.8)
+        a.set_xlim(0, t[-1])
+        a.grid(True, alpha=0.3)
+        a.legend(fontsize=8, loc="upper left")
 
 
 def main(smoke: bool = False, out: str | Path = "out/cloth_free_edge", solver=None) -> dict:
@@ -94,11 +144,15 @@ def main(smoke: bool = False, out: str | Path = "out/cloth_free_edge", solver=No
           f"{sol.iterations} iterations, {wall:.1f} s")
     print(f"keyframe errors [m] (sine wave, V): uncontrolled {np.round(before, 4)}, "
           f"controlled {np.round(sol.keyframe_errors, 4)}")
+    natural = in_betweens(problem, cloth, sol, problem.simulate())
+    print(f"in-betweens (alpha = {problem.alpha:g}, smoothness = {problem.smoothness:g}): bottom corners rise "
+          f"{natural['corner_rise']:.3f} m above the uncontrolled motion; control force max "
+          f"{natural['effort_max']:.2f}, RMS {natural['effort_rms']:.2f} x the particle's weight")
     print("writing pictures ...", flush=True)
     paths = pictures(problem, cloth, sol, out)
     print("wrote", ", ".join(str(p) for p in paths))
     return {"solution": sol, "problem": problem, "before": before, "after": sol.keyframe_errors,
-            "pictures": paths}
+            "in_betweens": natural, "pictures": paths}
 
 
 # %%

@@ -216,3 +216,15 @@ def test_scenario_key_errors_name_key_and_line(new, match):
     msg = str(info.value)
     assert re.search(match, msg), msg
     assert msg.startswith("bad.toml, line 4"), msg
+
+
+def test_smoke_table_overrides_alpha_and_smoothness():
+    text = SCENARIO + "\n[smoke]\nn_steps = 4\nalpha = 1e-5\nsmoothness = 0.5\n"
+    full, smoke = (sc.scenario_from_text(text, smoke=s).problem for s in (False, True))
+    assert (full.alpha, full.smoothness) == (1e-3, 0.25)
+    assert (smoke.alpha, smoke.smoothness, smoke.n_steps) == (1e-5, 0.5, 4)
+    bad = text.replace("smoothness = 0.5", "smoothness = -2.0")
+    with pytest.raises(ValueError) as info:
+        sc.scenario_from_text(bad, source="bad.toml", smoke=True)
+    assert re.match(rf"bad\.toml, line {bad.splitlines().index('smoothness = -2.0') + 1}: ", str(info.value))
+    assert "smoothness must be >= 0" in str(info.value)

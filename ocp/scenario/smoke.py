@@ -2,7 +2,8 @@
 
 Shorthand keys replace the sizes (``n_agents``, ``n_particles``, ``rows``, ``cols`` in
 ``[model]``; ``n_steps``; ``max_iter`` and ``time_limit`` in ``[solver]``;
-``steps_per_frame`` in ``[output]``); the subtables ``[smoke.model]``,
+``steps_per_frame`` in ``[output]``; the top-level weights ``alpha`` and ``smoothness``, e.g.
+for heavier smoke particles); the subtables ``[smoke.model]``,
 ``[smoke.initial_state]``, ``[smoke.controls]``, ``[smoke.solver]`` and ``[smoke.output]``
 override any key of those tables. Keyframe steps are scaled by n_steps_smoke / n_steps
 unless ``scale_keyframes = false``.
@@ -18,7 +19,7 @@ from .model_tables import MODEL_TYPES
 
 _SMOKE_TABLES = ("model", "initial_state", "controls", "solver", "output")
 _SMOKE_KEYS = ["n_agents", "n_particles", "rows", "cols", "n_steps", "max_iter", "time_limit",
-               "steps_per_frame", "scale_keyframes"]
+               "steps_per_frame", "scale_keyframes", "alpha", "smoothness"]
 _SIZE_KEYS = ("n_agents", "n_particles", "rows", "cols")  # model sizes; each applies to some model types
 _SOLVER_KEYS = ("max_iter", "time_limit")
 
@@ -73,9 +74,9 @@ def _apply_smoke(ctx: _Context, raw: dict) -> dict:
                                 f"(its sizes: {', '.join(model_type.size_keys)})")
             model[key] = value
             ctx.alias[("model", key)] = ("smoke", key)
-        elif key == "n_steps":
-            data["n_steps"] = value
-            ctx.alias[("n_steps",)] = ("smoke", key)
+        elif key in ("n_steps", "alpha", "smoothness"):   # top-level keys
+            data[key] = value
+            ctx.alias[(key,)] = ("smoke", key)
         elif key in _SOLVER_KEYS:
             solver = table("solver")
             solver[key] = value
