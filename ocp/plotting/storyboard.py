@@ -17,6 +17,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
+from matplotlib.ticker import MaxNLocator
 
 from ..keyframes import CenterOfMassKeyframe
 from ..shapes import ShapeKeyframe
@@ -179,7 +180,10 @@ def _panel_3d(ax, x, ref, kfs, n, previous, box, faces, obstacles) -> None:
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_zlim(lo[2], hi[2])
-    ax.set_box_aspect(tuple(np.maximum(hi - lo, 0.25 * (hi - lo).max())))
+    box = np.maximum(hi - lo, 0.25 * (hi - lo).max())
+    ax.set_box_aspect(tuple(box))
+    for axis, share in zip((ax.xaxis, ax.yaxis, ax.zaxis), box / box.max()):  # a short axis, fewer ticks
+        axis.set_major_locator(MaxNLocator(nbins=max(2, int(round(6 * share)))))
     ax.tick_params(labelsize=6)
 
 
