@@ -86,8 +86,16 @@ class ParameterLayout:
 PACK_MIN = 2
 
 
-def keyframe_costs(Q_all, p, layout: ParameterLayout, keyframes, model):
+#: What ``keyframe_costs`` evaluates: the optimised mismatch, or the one whose RMS is reported.
+COST_METHODS = ("cost", "error_cost")
+
+
+def keyframe_costs(Q_all, p, layout: ParameterLayout, keyframes, model, method: str = "cost"):
     """MX vector (K,) of the squared mismatches c_k from states Q_all (n_state, N+1).
+
+    method : "cost", the c_k of φ (:meth:`ocp.Keyframe.cost`), or "error_cost", the mismatch
+        whose RMS is the reported keyframe error (:meth:`ocp.Keyframe.error_cost`: the same
+        c_k except for a shape, whose margin and fill terms are left out).
 
     Keyframes with the same ``pack_key`` (e.g. every centre-of-mass keyframe) are packed: one
     cost Function c(q, t) of a single keyframe is mapped over their steps, its inputs gathered
@@ -95,6 +103,8 @@ def keyframe_costs(Q_all, p, layout: ParameterLayout, keyframes, model):
     so the generated C holds one loop instead of one block per keyframe (3,000 keyframes:
     benchmarks/keyframe_packing.py). Each c_k is the same arithmetic as unpacked.
     """
+    if method not in COST_METHODS:
+        raise ValueError(f"method must be one of {COST_METHODS}, got {method!r}")
     masses = np.asarray(model.masses, float)
     groups: dict = {}
     for k, kf in enumerate(keyframes):
@@ -105,10 +115,10 @@ def keyframe_costs(Q_all, p, layout: ParameterLayout, keyframes, model):
         if len(members) < PACK_MIN:
             for k in members:
                 parts.append(_single_cost(Q_all[:, keyframes[k].step], p[layout.target(k)], keyframes[k],
-                                          model, masses))
+                                          model, masses, method))
         else:
             parts.append(_packed_costs(Q_all, p, layout, [keyframes[k] for k in members], members, model,
-                                       masses))
+                                       masses, method))
         order.extend(members)
     costs = ca.vertcat(*parts)
     if order == list(range(len(keyframes))):
@@ -123,18 +133,18 @@ def _split_state(q, model):
     return (ca.reshape(q[:nd], model.dim, model.n_particles), ca.reshape(q[nd:], model.dim, model.n_particles))
 
 
-def _single_cost(q, target, kf, model, masses):
+def _single_cost(q, target, kf, model, masses, method="cost"):
     X, V = _split_state(q, model)
-    return kf.cost(X, V, target, masses, kf.selection(model))
+    return getattr(kf, method)(X, V, target, masses, kf.selection(model))
 
 
-def _packed_costs(Q_all, p, layout: ParameterLayout, group, members, model, masses):
+def _packed_costs(Q_all, p, layout: ParameterLayout, group, members, model, masses, method):
     """(len(group),) costs of keyframes sharing one pack_key: c(q, t) mapped over their columns."""
     first = group[0]
     size = layout.target_sizes[members[0]]
     q = ca.SX.sym("q", model.n_state)
     t = ca.SX.sym("t", size)
-    cost = ca.Function("keyframe_cost", [q, t], [_single_cost(q, t, first, model, masses)])
+    cost = ca.Function("keyframe_cost", [q, t], [_single_cost(q, t, first, model, masses, method)])
     steps = [kf.step for kf in group]
     index = np.concatenate([np.arange(layout.target(k).start, layout.target(k).stop) for k in members])
     targets = ca.reshape(p[index.tolist()], size, len(group))

@@ -219,7 +219,7 @@ class KeyframeProblem:
             phi = objective_of_states(self, StoredColumns(states), u, p)
         Qs = ca.MX.sym("Q", model.n_state, N + 1)
         counts = ca.DM([kf.count(model) for kf in self.keyframes])
-        errors = ca.sqrt(keyframe_costs(Qs, p, self.layout, self.keyframes, model) / counts)
+        errors = ca.sqrt(keyframe_costs(Qs, p, self.layout, self.keyframes, model, method="error_cost") / counts)
         self.graph = ProblemFunctions(
             simulate=ca.Function("simulate", [u, p], [Q_all], ["u", "p"], ["Q"]),
             objective=ca.Function("objective", [u, p], [phi], ["u", "p"], ["phi"]),

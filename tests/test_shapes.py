@@ -187,3 +187,21 @@ def test_default_penalty_puts_every_agent_of_a_small_flock_inside():
         outside[name] = problem.keyframes[0].distance(sol.x[30])
     assert np.max(outside["default"]) == 0.0
     assert 0.0 < np.max(outside["seed"]) < 0.1
+
+
+def test_the_reported_error_is_the_distance_outside_the_shape_as_drawn():
+    """keyframe_errors of a shape: RMS over the agents of the distance outside the region itself,
+    whatever the margin and the fill term that φ adds (0 with every agent inside)."""
+    model = models.FreeParticles(4, 2)
+    kf = ocp.ShapeKeyframe(1, polygon=[[-1, -1], [1, -1], [1, 1], [-1, 1]], margin=0.2, fill=1.0)
+    problem = ocp.KeyframeProblem(model, np.zeros((4, 2)), np.zeros((4, 2)), 1, 0.1, [kf])
+    inside = np.array([[0.95, 0.0], [-0.95, 0.5], [0.0, 0.9], [0.3, -0.99]])   # inside, within δ of the edge
+    x = np.stack([inside, inside])
+    traj = ocp.Trajectory(x=x, v=np.zeros_like(x), dt=0.1)
+    assert problem.keyframe_errors(trajectory=traj)[0] == 0.0
+    outside = inside.copy()
+    outside[0] = [1.5, 0.0]     # 0.5 m outside the right edge
+    outside[1] = [-1.0, 1.3]    # 0.3 m above the top edge, on the corner's line
+    x = np.stack([outside, outside])
+    traj = ocp.Trajectory(x=x, v=np.zeros_like(x), dt=0.1)
+    assert problem.keyframe_errors(trajectory=traj)[0] == pytest.approx(np.sqrt((0.5**2 + 0.3**2) / 4), rel=1e-9)
