@@ -119,8 +119,8 @@ class Scenario:
             raise ValueError(f"{self.name}: solver {name!r} rejected its options: {exc}") from None
 
     def with_problem(self, problem: KeyframeProblem) -> Scenario:
-        """This scenario with another problem (e.g. a compiled one)."""
-        return dataclasses.replace(self, problem=problem)
+        """This scenario with another problem (a compiled one, or a stage's at another resolution: its model)."""
+        return dataclasses.replace(self, problem=problem, model=problem.model)
 
     def record(self) -> dict:
         """What a result keeps of its scenario, as plain JSON values (``metadata`` of :class:`ocp.Result`).
