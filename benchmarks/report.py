@@ -10,10 +10,10 @@ Run::
 Exit status 0 when every experiment ran to the end (whatever its solver status), 1 when
 one failed, timed out or was interrupted (the table still says which), 2 on bad arguments.
 
-Each experiment is one ``python -m ocp run FILE --out OUT/<name> --no-pictures --quiet``
-in a fresh process, one after another (the numbers are what a user gets from the command
-line: loading, compiling, every ``[[stages]]`` solve and the final solve). The table is
-read back from the result files the command wrote (``stage-K.npz``, ``result.npz``):
+Each experiment is one ``python -m ocp run FILE --out OUT/<name>-XXXX --no-pictures --quiet``
+(``--pictures``: with its pictures) in a fresh process, one after another: the numbers are
+what a user gets from the command line (loading, compiling, every ``[[stages]]`` solve and
+the final solve). The table is read back from the result files the command wrote (``stage-K.npz``, ``result.npz``):
 
 * **size**: particles (agents) × steps of the scenario's problem, and the resolutions of
   its stages when they differ;
@@ -151,7 +151,7 @@ def _errors(problem, errors) -> str:
 
 
 def measure(name: str, *, smoke: bool, out: Path, timeout: float | None = None, quiet: bool = False,
-            scenarios: Path = SCENARIOS) -> Row:
+            scenarios: Path = SCENARIOS, pictures: bool = False) -> Row:
     """Run ``<scenarios>/<name>.toml`` through ``keyframe run`` and read its results back."""
     import ocp
 
@@ -164,7 +164,9 @@ def measure(name: str, *, smoke: bool, out: Path, timeout: float | None = None, 
         return row
     row.size = _size(scenario.problem, scenario.model) + _stage_sizes(scenario)
     folder = Path(tempfile.mkdtemp(prefix=f"{name}-", dir=out))  # fresh: no stale stage files
-    cmd = [sys.executable, "-m", "ocp", "run", str(path), "--out", str(folder), "--no-pictures", "--quiet"]
+    cmd = [sys.executable, "-m", "ocp", "run", str(path), "--out", str(folder), "--quiet"]
+    if not pictures:
+        cmd.append("--no-pictures")
     if smoke:
         cmd.append("--smoke")
     if not quiet:
@@ -320,6 +322,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--only", nargs="+", metavar="NAME", help=f"only these experiments, of {EXPERIMENTS + PAPER}")
     p.add_argument("--scenarios", default=str(SCENARIOS), help="folder of the scenario files (default %(default)s)")
     p.add_argument("--out", default=str(ROOT / "out" / "report"), help="folder of the runs' results and logs")
+    p.add_argument("--pictures", action="store_true", help="let each run write its pictures (timed with it)")
     p.add_argument("--timeout", type=float, default=None, help="seconds per experiment before Ctrl-C (default none)")
     p.add_argument("--write-readme", nargs="?", const=str(ROOT / "README.md"), default=None, metavar="PATH",
                    help="replace the table between the report markers of README.md (or PATH)")
@@ -349,7 +352,7 @@ def main(argv=None) -> int:
     rows = []
     for name in names:
         rows.append(measure(name, smoke=args.smoke, out=out, timeout=args.timeout, quiet=args.quiet,
-                            scenarios=Path(args.scenarios)))
+                            scenarios=Path(args.scenarios), pictures=args.pictures))
         if rows[-1].interrupted:
             print("report: interrupted; the table holds the experiments run so far", file=sys.stderr)
             break

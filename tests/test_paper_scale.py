@@ -44,6 +44,12 @@ def free_edge():
     return _load("cloth_free_edge_50"), _load("cloth_free_edge")
 
 
+def _definiteness_margin(cloth, dt):
+    """dt² k / m of the stiffest spring on the lightest particle: where compressed springs can make
+    the implicit step's M − dt² K indefinite (about 1 and above)."""
+    return dt ** 2 * float(np.max(cloth.stiffness)) / float(np.min(cloth.masses))
+
+
 def _same_physics(fine, coarse):
     """fine and coarse are the same sheet at two resolutions: size, total mass, drag, springs, contact."""
     assert fine.integrator == coarse.integrator == "implicit_euler"
@@ -63,12 +69,14 @@ def test_ring_50_is_the_ring_shot_at_2500_particles(ring):
     scenario, small = ring
     cloth, problem = scenario.model, scenario.problem
     assert cloth.grid_shape == (50, 50) and problem.x0.shape == (2500, 3)
-    assert (problem.n_steps, problem.dt, problem.alpha) == (small.problem.n_steps, small.problem.dt,
-                                                           small.problem.alpha)
+    # the same 1 s shot in 2.5 ms steps (a quarter of the 14 × 14 file's: M − dt² K stays definite)
+    assert problem.n_steps * problem.dt == pytest.approx(small.problem.n_steps * small.problem.dt)
+    assert problem.dt == small.problem.dt / 4 and problem.alpha == small.problem.alpha
+    assert _definiteness_margin(cloth, problem.dt) <= _definiteness_margin(small.model, small.problem.dt)
     assert np.asarray(cloth.pinned).size == 0
     _same_physics(cloth, small.model)
     # the same keyframes: centre-of-mass targets and steps, and the central 2 × 2 hanging through the hole
-    assert [kf.step for kf in problem.keyframes] == [kf.step for kf in small.problem.keyframes]
+    assert [kf.step for kf in problem.keyframes] == [4 * kf.step for kf in small.problem.keyframes]
     for fine_kf, coarse_kf in zip(problem.keyframes[:2], small.problem.keyframes[:2], strict=True):
         np.testing.assert_array_equal(fine_kf.target, coarse_kf.target)
     middle = problem.x0[problem.keyframes[2].particles]
@@ -86,13 +94,15 @@ def test_free_edge_50_is_the_free_edge_shot_at_2500_particles(free_edge):
     scenario, small = free_edge
     cloth, problem = scenario.model, scenario.problem
     assert cloth.grid_shape == (50, 50) and problem.x0.shape == (2500, 3)
-    assert (problem.n_steps, problem.dt) == (small.problem.n_steps, small.problem.dt)
+    assert problem.n_steps * problem.dt == pytest.approx(small.problem.n_steps * small.problem.dt)
+    assert problem.dt == small.problem.dt / 4
+    assert _definiteness_margin(cloth, problem.dt) <= _definiteness_margin(small.model, small.problem.dt)
     assert cloth.masses.sum() == pytest.approx(0.5) and cloth.drag / cloth.masses[0] == pytest.approx(0.5)
     np.testing.assert_array_equal(np.sort(np.asarray(cloth.pinned)), np.arange(50))  # the whole top row
     assert cloth.cg_iteration_count(problem.dt) <= 200          # no warning either (_load turns it into an error)
     # the bottom row draws the sine wave (step 60), then the V (step 120), as at 16 × 16
     sine, vee = problem.keyframes
-    assert (sine.step, vee.step) == (60, 120)
+    assert (sine.step, vee.step) == (240, 480)
     np.testing.assert_array_equal(sine.particles, np.arange(2450, 2500))
     j = np.arange(50)
     np.testing.assert_allclose(sine.x[:, 1], 0.15 * np.sin(2 * np.pi * j / 49), atol=1e-12)
