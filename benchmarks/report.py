@@ -192,7 +192,8 @@ def measure(name: str, *, smoke: bool, out: Path, timeout: float | None = None, 
     if stopped == "timeout":
         row.status = f"TIMEOUT after {timeout:g} s ({row.status or 'nothing saved'})"
     elif row.interrupted:
-        row.status = f"INTERRUPTED by Ctrl-C ({row.status or 'nothing saved'})"
+        row.status = ("INTERRUPTED (Ctrl-C; the best iterate so far)" if row.status == "INTERRUPTED"
+                      else f"INTERRUPTED by Ctrl-C ({row.status or 'nothing saved'})")
     elif code != 0 or not final.exists():
         row.status = f"ERROR (exit {code}): {_last_line(folder / 'run.log')}"
     if stage_notes:
