@@ -278,11 +278,11 @@ def table(rows: list[Row], *, header: str) -> str:
     return "\n".join(lines)
 
 
-def header(*, smoke: bool, load_before: str, load_after: str, started: datetime.datetime) -> str:
+def header(*, smoke: bool, load_before: str, load_after: str, started: datetime.datetime, flags: str = "") -> str:
     import casadi
 
     size = "smoke sizes" if smoke else "full size"
-    return (f"Measured by `python benchmarks/report.py{' --smoke' if smoke else ''}` ({size}) on "
+    return (f"Measured by `python benchmarks/report.py{flags}` ({size}) on "
             f"{started:%Y-%m-%d %H:%M} UTC at commit {_commit()}: {machine()}, load average (1/5/15 min) "
             f"{load_before} at the start and {load_after} at the end; Python {platform.python_version()}, "
             f"CasADi {casadi.__version__}. One command at a time.")
@@ -357,8 +357,12 @@ def main(argv=None) -> int:
         if rows[-1].interrupted:
             print("report: interrupted; the table holds the experiments run so far", file=sys.stderr)
             break
+    flags = "".join(f" {f}" for f, on in (("--smoke", args.smoke), ("--paper", args.paper),
+                                           ("--pictures", args.pictures)) if on)
+    if args.only:
+        flags += " --only " + " ".join(names)
     block = table(rows, header=header(smoke=args.smoke, load_before=load_before, load_after=_load(),
-                                      started=started))
+                                      started=started, flags=flags))
     print(block)
     if args.write_readme:
         write_readme(Path(args.write_readme), block)

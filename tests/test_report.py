@@ -95,7 +95,8 @@ def test_a_real_smoke_run_writes_its_table_into_a_readme_copy(tmp_path):
     assert new.startswith(head + report.BEGIN) and new.endswith(report.END + tail)  # nothing else changed
     block = new[len(head):len(new) - len(tail)]
     assert block.strip().removeprefix(report.BEGIN).removesuffix(report.END).strip() == done.stdout.strip()
-    assert "Measured by `python benchmarks/report.py --smoke`" in block and "load average" in block
+    assert "Measured by `python benchmarks/report.py --smoke --only flock_path cloth_ring`" in block
+    assert "load average" in block
     assert report.machine() in block
 
     rows = _table_rows(block)
