@@ -155,7 +155,7 @@ class FakeTracker:
         f, g = self.fun(np.array(u))
         return f, g, bool(np.isfinite(f) and np.all(np.isfinite(g)))
 
-    def record(self, f, g=None, u=None):
+    def record(self, f, g=None, u=None, grad_norm=None):
         self.history.append(f)
         self.points.append(np.array(u))
 

@@ -169,7 +169,10 @@ class LBFGS(AbstractSolver):
                              "F = force_limit / sqrt(dim) keeps every force inside the ball")
         method = self.method_for(problem)
         stats = {"method": _STATS_METHOD[method]}
-        tracker = Tracker(problem, self.time_limit, self.callback, self.verbose, self.name)
+        # the scipy path asks the tracker for the gradient at L-BFGS-B's point (last.u);
+        # the lean path keeps its own iterate, so only the best u is copied
+        tracker = Tracker(problem, self.time_limit, self.callback, self.verbose, self.name,
+                          keep_last_u=method == "scipy")
         f0, g0, finite0 = tracker.evaluate(u0)
         if not finite0:
             return tracker.solution(Status.NONFINITE, 0, u0, {"message": "non-finite objective at u0"} | stats)
@@ -277,8 +280,9 @@ def minimise_lean(tracker, u0: np.ndarray, f0: float, g0: np.ndarray, *, history
         x, x_next = x_new, x                          # swap buffers: no copy
         f_old, f, g = f, f_new, g_new
         iterations += 1
-        tracker.record(f, g, x)
-        if _max_abs(g) <= gtol:
+        grad_norm = _max_abs(g)
+        tracker.record(f, g, x, grad_norm=grad_norm)
+        if grad_norm <= gtol:
             return Status.CONVERGED, _GTOL_MESSAGE, iterations
         if (f_old - f) <= ftol * max(abs(f_old), abs(f), 1.0):
             return Status.CONVERGED, _FTOL_MESSAGE, iterations

@@ -15,10 +15,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._buffers import BufferedFunction, all_finite
+from .._buffers import all_finite
 from ..problem import rollout_divergence
 from ..solution import Iterate, Solution, Status
 from .base import StopSolve
+from .lbfgs_memory import workspace
 from .progress import ProgressPrinter
 
 __all__ = ["Evaluation", "Iterate", "Tracker"]
@@ -48,6 +49,11 @@ class Tracker:
     callback : called with an :class:`ocp.Iterate` at every :meth:`record`, or None.
     verbose : also print one line per record (a :class:`ProgressPrinter`, called first).
     solver_name : ``Solution.solver`` and the label of the printed lines.
+    keep_last_u : keep a copy of every evaluated u in ``last`` (needed by a solver that
+        asks :meth:`Evaluation.gradient_at`, as the scipy path). False: copy u only
+        into the best iterate's preallocated buffer when it is the best, and keep it
+        in ``last`` only when the evaluation was not finite (for the divergence
+        diagnosis) — no allocation of size n per evaluation.
 
     Attributes
     ----------
@@ -58,12 +64,18 @@ class Tracker:
     n_nonfinite : evaluations that returned NaN or inf.
     """
 
-    def __init__(self, problem, time_limit=None, callback=None, verbose=False, solver_name=""):
+    def __init__(self, problem, time_limit=None, callback=None, verbose=False, solver_name="",
+                 keep_last_u=True):
         self.problem = problem
         self.functions = problem.functions
         self.parameters = problem.parameters
-        self._objective_gradient = BufferedFunction(self.functions.objective_gradient)
-        self._objective = BufferedFunction(self.functions.objective)
+        # the problem's own zero-copy callers: their buffers and work vectors are made once
+        # per problem, not once per solve (at cloth-50 a work vector is ~100 MB to zero-fill)
+        self._objective_gradient = problem._call("objective_gradient")
+        self._objective = problem._call("objective")
+        self.keep_last_u = keep_last_u
+        self._best_buffer = None        # (n_controls,) preallocated home of best_u (keep_last_u False)
+        self._best_evaluated = None     # the best_u that evaluate() set (a solver may set its own)
         self.time_limit = time_limit
         self.callbacks = ([ProgressPrinter(solver_name)] if verbose else []) + \
             ([callback] if callback is not None else [])
@@ -89,8 +101,10 @@ class Tracker:
     def evaluate(self, u):
         """(φ(u), dφ/du, finite): one counted, timed evaluation through the buffered Function.
 
-        u is read in place (zero-copy) and copied once, for ``last`` and ``best_u``
-        alike; dφ/du is written straight into the fresh array returned.
+        u is read in place (zero-copy); dφ/du is written straight into the fresh array
+        returned. With ``keep_last_u`` u is copied once, for ``last`` and ``best_u``
+        alike; without, only a new best is copied (into one reused buffer) and a
+        non-finite trial (for ``last``).
         """
         t = time.perf_counter()
         f, g = self._objective_gradient(u, self.parameters)
@@ -98,21 +112,43 @@ class Tracker:
         self.time_evaluation += time.perf_counter() - t
         self.n_evaluations += 1
         finite = math.isfinite(f) and all_finite(g)
-        u = np.array(u, float)
-        if finite and f < self.best_objective:
-            self.best_objective, self.best_u, self.best_gradient = f, u, g
+        best = finite and f < self.best_objective
+        if self.keep_last_u or not finite:
+            u = np.array(u, float)
+            if best:
+                self.best_u = u
+            self.last = Evaluation(u, f, g)
+        else:
+            if best:
+                self.best_u = self._keep_best(u)
+            self.last = Evaluation(None, f, g)
+        if best:
+            self.best_objective, self.best_gradient = f, g
+            self._best_evaluated = self.best_u          # φ(best_u) = best_objective, from this evaluation
         if not finite:
             self.n_nonfinite += 1
-        self.last = Evaluation(u, f, g)
         return f, g, finite
 
-    def record(self, f, g=None, u=None):
-        """One history entry (call once at the start and once per iteration)."""
+    def _keep_best(self, u) -> np.ndarray:
+        """u copied into the reused best-iterate buffer (allocated at the first best)."""
+        if self._best_buffer is None:
+            self._best_buffer = workspace(self.problem.n_controls)
+        np.copyto(self._best_buffer, np.reshape(u, -1))
+        return self._best_buffer
+
+    def record(self, f, g=None, u=None, grad_norm=None):
+        """One history entry (call once at the start and once per iteration).
+
+        grad_norm : ‖g‖∞ if the solver has it already (saves two passes over g), else None.
+        """
         self.history.append(float(f))
         self.history_time.append(self.elapsed())
         if self.callbacks:
-            g = None if g is None else np.asarray(g)
-            gnorm = float(max(g.max(), -g.min())) if g is not None and len(g) else float("nan")
+            if grad_norm is not None:
+                gnorm = float(grad_norm)
+            else:
+                g = None if g is None else np.asarray(g)
+                gnorm = float(max(g.max(), -g.min())) if g is not None and len(g) else float("nan")
             iterate = Iterate(len(self.history) - 1, float(f), gnorm, self.elapsed(),
                               self.time_evaluation / max(self.n_evaluations, 1),
                               None if u is None else np.array(u, float),
@@ -130,7 +166,10 @@ class Tracker:
             u = np.zeros(problem.n_controls)
         wall = self.elapsed()
         traj = problem.simulate(u, check=False)
-        f = self.objective(u)
+        # φ of the best iterate is known from its evaluation (the objective and the
+        # objective-gradient Functions compute φ by the same operations: the tests check
+        # they agree bit for bit); a point the solver set itself is evaluated
+        f = self.best_objective if u is not None and u is self._best_evaluated else self.objective(u)
         stats = dict(stats or {})
         if self.n_nonfinite and self.last.u is not None:
             self._explain_divergence(stats)
