@@ -26,6 +26,10 @@ Reported per method:
 * evaluations per iteration, wall time per evaluation and per iteration.
 
 All timings are wall clock, as in ``stats``; BLAS is pinned to one thread.
+
+Last, the floor of the share: one direction −H g with a full memory of m pairs
+(the two passes over the stored vectors that every L-BFGS iteration makes)
+against one evaluation, CPU time, alternating (:func:`direction_floor`).
 """
 
 from __future__ import annotations
@@ -79,7 +83,42 @@ def measure(name: str, iterations: int, repeats: int, history: int) -> dict:
     for m, rs in runs.items():
         out[m] = {k: (float(np.median([r[k] for r in rs])) if isinstance(rs[0][k], float) else rs[0][k])
                   for k in rs[0]}
+    out["floor"] = direction_floor(compiled, history, max(5 * repeats, 9))
     return out
+
+
+def direction_floor(compiled, history: int, repeats: int) -> dict:
+    """CPU time of one direction −H g with a full memory of m pairs against one evaluation, alternately.
+
+    The direction (two matrix–vector passes over the 2m stored n-vectors and the m×m
+    algebra, :meth:`ocp.solvers.lbfgs_memory.Memory.direction`) is the part of an
+    iteration that no implementation of L-BFGS with m pairs avoids; alternating it
+    with an evaluation leaves the caches as a solve does. Pairs: s random, y = D s with
+    D diagonal in [1, 10] (positive curvature, so all m are kept).
+    """
+    from ocp.solvers.lbfgs_memory import Memory, workspace
+
+    rng = np.random.default_rng(0)
+    u = bench.controls(compiled)
+    n = u.size
+    memory = Memory(history, n)
+    diag = rng.uniform(1.0, 10.0, size=n)
+    _, g = compiled.objective_and_gradient(u)
+    g = np.ascontiguousarray(g, float).reshape(-1)
+    d = workspace(n)
+    for _ in range(history + 1):
+        memory.direction(g, out=d)
+        s = rng.normal(size=n)
+        memory.push(1.0, s, g + diag * s, g)
+    t_eval, t_dir = [], []
+    for _ in range(repeats):
+        c = time.process_time()
+        compiled.objective_and_gradient(u)
+        t_eval.append(time.process_time() - c)
+        c = time.process_time()
+        memory.direction(g, out=d)
+        t_dir.append(time.process_time() - c)
+    return {"pairs": memory.count, "eval": float(np.median(t_eval)), "direction": float(np.median(t_dir))}
 
 
 def table(results: list[dict], iterations: int, repeats: int, history: int) -> str:
@@ -95,6 +134,17 @@ def table(results: list[dict], iterations: int, repeats: int, history: int) -> s
                   f"| {x['evals_per_it']:.2f} | {1e3 * x['per_eval']:.1f} "
                   f"| {1e3 * x['wall'] / max(x['iterations'], 1):.1f} | {1e3 * x['opt_per_it']:.1f} "
                   f"| {1e3 * x['loop_opt_per_it']:.1f} | **{100 * x['share']:.1f} %** |\n")
+    t += ("\nThe floor: CPU time of one direction with a full memory (m pairs: two passes over the 2m "
+          "stored n-vectors) against one evaluation, alternating, median; share floor = direction / "
+          "(direction + evaluations per iteration × evaluation), with the lean run's evaluations per "
+          "iteration.\n\n| scenario (n_controls) | pairs | stored vectors [MiB] | direction [ms CPU] "
+          "| evaluation [ms CPU] | evaluations per iteration | **share floor** |\n|---|---|---|---|---|---|---|\n")
+    for r in results:
+        f, epi = r["floor"], r["lean"]["evals_per_it"]
+        share = f["direction"] / (f["direction"] + epi * f["eval"])
+        mib = 2 * f["pairs"] * r["n_controls"] * 8 / 2 ** 20
+        t += (f"| {r['scenario']} ({r['n_controls']}) | {f['pairs']} | {mib:.0f} "
+              f"| {1e3 * f['direction']:.2f} | {1e3 * f['eval']:.1f} | {epi:.2f} | **{100 * share:.1f} %** |\n")
     return t
 
 
