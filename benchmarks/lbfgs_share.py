@@ -25,7 +25,8 @@ Reported per method:
   it receives a copy of u per iteration, which the figures include;
 * evaluations per iteration, wall time per evaluation and per iteration.
 
-All timings are wall clock, as in ``stats``; BLAS is pinned to one thread.
+All timings are wall clock, as in ``stats`` (``--cpu``: process CPU time, the
+tracker's clock replaced); BLAS is pinned to one thread.
 
 Last, the floor of the share: one direction −H g with a full memory of m pairs
 (the two passes over the stored vectors that every L-BFGS iteration makes)
@@ -121,9 +122,9 @@ def direction_floor(compiled, history: int, repeats: int) -> dict:
     return {"pairs": memory.count, "eval": float(np.median(t_eval)), "direction": float(np.median(t_dir))}
 
 
-def table(results: list[dict], iterations: int, repeats: int, history: int) -> str:
+def table(results: list[dict], iterations: int, repeats: int, history: int, cpu: bool = False) -> str:
     t = (f"L-BFGS, {iterations} iterations, history m = {history}, compiled φ/∇φ; median of {repeats} "
-         "alternating rounds, wall clock.\n\n"
+         f"alternating rounds, {'process CPU time' if cpu else 'wall clock'}.\n\n"
          "| scenario (n_controls) | method | iterations / evaluations | evaluations per iteration "
          "| ms per evaluation | wall ms per iteration | optimiser ms per iteration (stats) "
          "| in-loop optimiser ms per iteration | **share** |\n|---|---|---|---|---|---|---|---|---|\n")
@@ -148,16 +149,33 @@ def table(results: list[dict], iterations: int, repeats: int, history: int) -> s
     return t
 
 
+def cpu_clock() -> None:
+    """Make the solvers' Tracker time everything (evaluations, wall_time) by process CPU time.
+
+    On the shared machine the wall time of a memory-bound pass and of a compute-bound
+    evaluation are inflated unequally by other jobs; CPU time is not (it still feels
+    their effect on the caches and the memory bandwidth).
+    """
+    import types
+
+    import ocp.solvers.tracking as tracking
+    tracking.time = types.SimpleNamespace(perf_counter=time.process_time)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", nargs="+", default=["cloth-20", "cloth-50"], choices=bench.SCENARIOS)
     ap.add_argument("--iterations", type=int, default=25)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--history", type=int, default=10)
+    ap.add_argument("--cpu", action="store_true",
+                    help="time the solves by process CPU time instead of the wall clock (a loaded machine)")
     args = ap.parse_args(argv)
+    if args.cpu:
+        cpu_clock()
     results = [measure(n, args.iterations, args.repeats, args.history) for n in args.scenario]
     print()
-    print(table(results, args.iterations, args.repeats, args.history))
+    print(table(results, args.iterations, args.repeats, args.history, args.cpu))
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     print(f"load average at the end: {load}")
     return 0

@@ -58,8 +58,9 @@ class Tracker:
     Attributes
     ----------
     time_evaluation, n_evaluations : wall time [s] in, and number of, :meth:`evaluate` calls.
-    best_objective, best_u, best_gradient : the finite evaluation with the lowest φ.
-    last : the latest :class:`Evaluation`.
+    best_objective, best_u, best_gradient : the finite evaluation with the lowest φ
+        (best_u (n_controls,); without ``keep_last_u`` one buffer, overwritten by the next best).
+    last : the latest :class:`Evaluation` (its ``u`` None for a finite one without ``keep_last_u``).
     history, history_time : φ and elapsed time [s] of every record.
     n_nonfinite : evaluations that returned NaN or inf.
     """
