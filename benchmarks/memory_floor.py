@@ -149,7 +149,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     cases = [(name, bench.build(name)[0]) for name in args.scenario]
     if args.checkpointed:
-        cases.append((f"cloth-20 × {args.checkpointed}, checkpointed", checkpointed_cloth(args.checkpointed)))
+        problem = checkpointed_cloth(args.checkpointed)
+        cases.append((f"cloth-20 × {args.checkpointed}, checkpointed (K = {len(problem.segments) - 1})", problem))
     out = ["| scenario | graph | sz_w / T | peak, zero-filled w / T | peak, pages the C touches / T |",
            "|---|---|---|---|---|"]
     for name, problem in cases:
