@@ -16,6 +16,7 @@ it), and ``functions``, what evaluates — the same graph, or the compiled C tha
 from __future__ import annotations
 
 import copy
+import dataclasses
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -43,6 +44,8 @@ from .rollout import (
     segments_wanted,
     single_output,
 )
+from .scaling import ScaledControls
+from .scaling import control_scale as _control_scale
 from .trajectory import Trajectory
 
 __all__ = ["KeyframeProblem", "ProblemFunctions", "memory_estimate", "rollout_divergence"]
@@ -115,6 +118,12 @@ class KeyframeProblem:
         bytes; measured 9–11×), would exceed ``memory_budget``; then K = ⌈√N⌉.
     memory_budget : bytes the gradient may use for "auto" (default a quarter
         of the machine's RAM).
+    control_scale : the variables the solver works on, ũ with u = S ũ (:mod:`ocp.scaling`):
+        None or "none" (ũ = u [N]), "mass" (ũ = u / m̄, accelerations [m/s²]),
+        "impulse" (ũ = u dt / m̄, velocity changes per step [m/s]), "jacobi" (s = 1 / √H_jj,
+        the diagonal of φ's Gauss–Newton Hessian for free particles), or an array of
+        positive numbers broadcast to u. It changes neither φ nor its optimum, only
+        what the solver sees; u, bounds and everything returned stay in N.
 
     Attributes
     ----------
@@ -128,6 +137,7 @@ class KeyframeProblem:
     functions : the :class:`ProblemFunctions` that evaluate (``graph``, or compiled C).
     compile_info : ``functions.compile_info`` (None unless from ``compile()``).
     segments : the checkpointed segment boundaries [0, b_1, …, N], or None for the stored sweep.
+    scale : s (n_controls,), the diagonal of S from ``control_scale``, or None (S = I).
 
     A problem is immutable: ``replace()`` gives a changed copy, ``compile()`` a
     copy evaluating through generated C.
@@ -136,7 +146,7 @@ class KeyframeProblem:
     def __init__(self, model, x0, v0, n_steps: int, dt: float, keyframes: Sequence[Keyframe],
                  alpha: float = 1e-3, u_bounds=None, controls: ControlMap | None = None,
                  base: int = 10, force_limit: float | None = None, checkpoints="auto",
-                 memory_budget: float | None = None):
+                 memory_budget: float | None = None, control_scale=None):
         if not isinstance(model, ParticleModel):
             missing = [a for a in ("n_particles", "dim", "masses", "n_state", "step_function")
                        if not hasattr(model, a)]
@@ -174,6 +184,9 @@ class KeyframeProblem:
                              "use fewer steps (n_steps), fewer particles, or a coarser control map "
                              "(ocp.SplineForces)")
         self.u_bounds = _box_bounds(u_bounds, self.u_shape, self.n_controls)
+        self.control_scale = control_scale
+        self.scale = _control_scale(control_scale, self.controls, masses, self.n_steps, d, self.dt, keyframes,
+                                    self.alpha, model)
         self.force_limit = (None if force_limit is None
                             else _checks.real("force_limit", force_limit, positive=True))
         targets = [kf.target_vector(model) for kf in keyframes]
@@ -350,6 +363,57 @@ class KeyframeProblem:
 
         return compile_problem(self, **options)
 
+    # ------------------------------------------------------------------ scaled controls
+    def scaled(self) -> KeyframeProblem:
+        """The view of this problem in the solver's variables ũ = u / s (``scale``; itself if S = I).
+
+        Its controls are :class:`ocp.scaling.ScaledControls` (C̃ = C S), its bounds
+        l / s <= ũ <= h / s, its functions φ̃(ũ) = φ(s ⊙ ũ) and ∇φ̃ = s ⊙ ∇φ(s ⊙ ũ) wrap
+        this problem's (compiled C stays compiled; the graph is inlined, so exact
+        Hessians exist), its trajectories and keyframe errors are this problem's.
+        :func:`ocp.solve` runs the solver on it and maps the result back (:meth:`physical_solution`).
+        """
+        if self.scale is None:
+            return self
+        s = self.scale
+        out = copy.copy(self)
+        fields = {"controls": ScaledControls(self.controls, s), "scale": None, "control_scale": None,
+                  "u_bounds": None if self.u_bounds is None else (self.u_bounds[0] / s, self.u_bounds[1] / s),
+                  "graph": _scaled_functions(self.graph, s, inline=True), "_calls": {}, "unscaled": self}
+        fields["functions"] = (fields["graph"] if self.functions is self.graph
+                               else _scaled_functions(self.functions, s, inline=False))
+        for name, value in fields.items():
+            object.__setattr__(out, name, value)
+        return out
+
+    def to_scaled(self, u) -> np.ndarray:
+        """ũ = u / s (n_controls,) of the controls u [N] (any shape of n_controls)."""
+        u = self.flat_u(u)
+        return u if self.scale is None else u / self.scale
+
+    def physical_solution(self, solution):
+        """The :class:`ocp.Solution` of :meth:`scaled` in this problem's units: u = s ⊙ ũ [N].
+
+        Trajectories, φ, keyframe errors and the history are the same in both;
+        ``stats["control_scale"]`` names the scaling (the gradient norms a solver
+        printed on the way were those of ∇φ̃ = s ⊙ ∇φ).
+        """
+        if self.scale is None:
+            return solution
+        u = solution.u.reshape(-1) * self.scale
+        return dataclasses.replace(solution, u=u.reshape(self.u_shape),
+                                   stats={**solution.stats, "control_scale": self._scale_name()})
+
+    def physical_callback(self, callback):
+        """``callback`` receiving each :class:`ocp.Iterate` with u = s ⊙ ũ [N] (the solver's sees ũ)."""
+        if self.scale is None or callback is None:
+            return callback
+        s = self.scale
+
+        def physical(iterate):
+            return callback(iterate if iterate.u is None else dataclasses.replace(iterate, u=iterate.u * s))
+        return physical
+
     def replace(self, **changes) -> KeyframeProblem:
         """A copy with some constructor arguments changed (x0, v0, keyframes, alpha, …)."""
         args = dict(model=self.model, x0=self.x0, v0=self.v0, n_steps=self.n_steps, dt=self.dt,
@@ -357,7 +421,8 @@ class KeyframeProblem:
                     u_bounds=None if self.u_bounds is None else (self.u_bounds[0].reshape(self.u_shape),
                                                                   self.u_bounds[1].reshape(self.u_shape)),
                     controls=self.controls, base=self.base, force_limit=self.force_limit,
-                    checkpoints=self.checkpoints, memory_budget=self.memory_budget)
+                    checkpoints=self.checkpoints, memory_budget=self.memory_budget,
+                    control_scale=self.control_scale)
         unknown = set(changes) - set(args)
         if unknown:
             key = sorted(unknown)[0]
@@ -369,7 +434,33 @@ class KeyframeProblem:
         m = self.model
         return (f"KeyframeProblem({type(m).__name__}: {m.n_particles} particles in {m.dim}-D, "
                 f"n_steps={self.n_steps}, dt={self.dt}, {len(self.keyframes)} keyframes, "
-                f"alpha={self.alpha}, n_controls={self.n_controls})")
+                f"alpha={self.alpha}, n_controls={self.n_controls}"
+                + ("" if self.scale is None else f", control_scale={self._scale_name()!r}") + ")")
+
+    def _scale_name(self) -> str:
+        return self.control_scale if isinstance(self.control_scale, str) else "array"
+
+
+def _scaled_functions(functions: ProblemFunctions, s: np.ndarray, inline: bool) -> ProblemFunctions:
+    """``functions`` of u as functions of ũ = u / s: φ(s ⊙ ũ), (φ, s ⊙ ∇φ), Q(s ⊙ ũ); errors unchanged.
+
+    inline : inline the wrapped graph (an interpreted graph, so that second derivatives
+        exist); otherwise a call (compiled C stays one call).
+    """
+    S = ca.DM(s)
+    u = ca.MX.sym("u", s.size)
+    p = ca.MX.sym("p", functions.objective.size1_in(1))
+
+    def call(fn):
+        return fn.call([S * u, p], inline, False)
+    Q, = call(functions.simulate)
+    phi, = call(functions.objective)
+    f, g = call(functions.objective_gradient)
+    return ProblemFunctions(
+        simulate=ca.Function("simulate", [u, p], [Q], ["u", "p"], ["Q"]),
+        objective=ca.Function("objective", [u, p], [phi], ["u", "p"], ["phi"]),
+        objective_gradient=ca.Function("objective_gradient", [u, p], [f, S * g], ["u", "p"], ["phi", "grad"]),
+        keyframe_errors=functions.keyframe_errors, compile_info=functions.compile_info)
 
 
 # ---------------------------------------------------------------------------- checks at construction

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 from .problem import KeyframeProblem
 from .solution import Solution
 from .solvers.base import AbstractSolver
@@ -23,6 +25,8 @@ def solve(problem: KeyframeProblem, solver: AbstractSolver | None = None, u0=Non
 
     The inputs are validated before any work. The result holds the best
     iterate found, whatever the reason the solver stopped (see ``status``).
+    With ``problem.control_scale`` the solver runs on ``problem.scaled()`` (ũ = u / s)
+    and everything it returns or calls back with is mapped to u [N].
     """
     if not isinstance(problem, KeyframeProblem):
         raise TypeError(f"problem must be an ocp.KeyframeProblem, got {type(problem).__name__}")
@@ -33,4 +37,9 @@ def solve(problem: KeyframeProblem, solver: AbstractSolver | None = None, u0=Non
     u0 = problem.flat_u(u0)
     if solver.codegen:
         problem = problem.compile()
-    return solver.run(problem, u0)
+    if problem.scale is None:
+        return solver.run(problem, u0)
+    callback = getattr(solver, "callback", None)
+    if callback is not None and dataclasses.is_dataclass(solver):
+        solver = dataclasses.replace(solver, callback=problem.physical_callback(callback))
+    return problem.physical_solution(solver.run(problem.scaled(), problem.to_scaled(u0)))

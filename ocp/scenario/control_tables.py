@@ -6,6 +6,7 @@ import numpy as np
 
 from .. import _checks
 from ..controls import PerParticleForces, SharedForce, SplineForces, SubsetForces
+from ..scaling import CONTROL_SCALES
 from .locate import _call, _Context, _init_params, _plain, _Table
 from .selection import _selection
 
@@ -16,11 +17,14 @@ _CONTROL_TYPES.update({name: (cls, _init_params(cls)) for name, cls in
 
 
 def _read_controls(ctx: _Context, top: _Table, model, x0):
-    """(control map C_n, u_bounds (lower, upper) or None, F_max or None) from the ``[controls]`` table.
+    """(control map C_n, u_bounds, F_max, control_scale) from the ``[controls]`` table.
 
     type = "per_particle" (default) | "spline" | "shared" | "subset", with that map's
     parameters (n_knots, degree; subset: particles, selected like a keyframe's);
-    lower / upper: bounds on u [N]; force_limit: F_max on each particle's force [N].
+    lower / upper: bounds on u [N] (None if absent); force_limit: F_max on each particle's
+    force [N] (None if absent); scale: the variables the solver works on,
+    ``KeyframeProblem(control_scale=...)`` (one of :data:`ocp.scaling.CONTROL_SCALES`;
+    None if absent, the problem's default).
     x0 : (n_particles, dim) initial positions [m], for a ``nearest`` selection.
     """
     data = top.get("controls", {}, "table")
@@ -29,7 +33,7 @@ def _read_controls(ctx: _Context, top: _Table, model, x0):
         ctx.fail(("controls", "type"),
                  f"unknown controls type {kind!r}{_checks.suggest(str(kind), _CONTROL_TYPES)}")
     cls, params = _CONTROL_TYPES[kind]
-    table = _Table(ctx, data, ("controls",), ["type", "lower", "upper", "force_limit"] + params)
+    table = _Table(ctx, data, ("controls",), ["type", "lower", "upper", "force_limit", "scale"] + params)
     kwargs = {}
     for key in params:
         if key not in table:
@@ -60,4 +64,10 @@ def _read_controls(ctx: _Context, top: _Table, model, x0):
     force_limit = None
     if "force_limit" in table:
         force_limit = float(table.get("force_limit", kind="real"))
-    return controls, bounds, force_limit
+    scale = None
+    if "scale" in table:
+        scale = table.get("scale", kind="str")
+        if scale not in CONTROL_SCALES:
+            table.fail("scale", f"[controls] scale = {scale!r} is unknown{_checks.suggest(scale, CONTROL_SCALES)}; "
+                                f"use one of {', '.join(map(repr, CONTROL_SCALES))}")
+    return controls, bounds, force_limit, scale

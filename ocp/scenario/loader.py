@@ -206,11 +206,12 @@ def _build_problem(ctx: _Context, data: dict, keyframe_scale: float):
     n_steps, dt, alpha = _read_horizon(top)
     model_type, model = _read_model(ctx, top)
     x0, v0 = _read_initial_state(ctx, top, model_type, model)
-    controls, bounds, force_limit = _read_controls(ctx, top, model, x0)
+    controls, bounds, force_limit, scale = _read_controls(ctx, top, model, x0)
+    scaling = {} if scale is None else {"control_scale": scale}
     keyframes = _read_keyframes(ctx, top, model, x0, dt, n_steps, keyframe_scale)
     try:
         problem = KeyframeProblem(model, x0, v0, n_steps, dt, keyframes, alpha=alpha, u_bounds=bounds,
-                                  controls=controls, force_limit=force_limit)
+                                  controls=controls, force_limit=force_limit, **scaling)
     except (TypeError, ValueError) as exc:
         ctx.fail((), f"the problem could not be built: {exc}")
     return model, problem
