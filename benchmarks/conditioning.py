@@ -76,10 +76,10 @@ def scenario(name: str):
     return ocp.load_scenario(SCENARIOS / f"{name}.toml", smoke=False)
 
 
-def measure(name: str, scale: str, max_iter: int | None) -> dict | None:
+def measure(name: str, scale: str, max_iter: int | None, time_limit: float | None = None) -> dict | None:
     sc = scenario(name)
     problem = sc.problem.replace(control_scale=scale).compile()
-    solver = sc.solver("lbfgs", max_iter=max_iter)
+    solver = sc.solver("lbfgs", max_iter=max_iter, time_limit=time_limit)
     g0 = problem.gradient(None).ravel()
     seen = g0 if problem.scale is None else problem.scale * g0
     if scale != "none" and problem.scale is None:
@@ -110,6 +110,8 @@ def main(argv=None):
     parser.add_argument("--scales", nargs="+", choices=SCALES, default=list(SCALES))
     parser.add_argument("--max-iter", nargs="+", default=[], metavar="NAME=N",
                         help="iteration budgets per experiment (default: the scenario's; ring_30=100, ring_50=30)")
+    parser.add_argument("--time-limit", nargs="+", default=[], metavar="NAME=S",
+                        help="wall-time budgets [s] per experiment (default none)")
     parser.add_argument("--json", help="append every row as one JSON line to this file")
     args = parser.parse_args(argv)
     budgets = dict(DEFAULT_MAX_ITER)
@@ -118,12 +120,18 @@ def main(argv=None):
         if key not in EXPERIMENTS or not value.isdigit():
             parser.error(f"--max-iter takes NAME=N with NAME one of {', '.join(EXPERIMENTS)}, got {item!r}")
         budgets[key] = int(value)
+    limits = {}
+    for item in args.time_limit:
+        key, _, value = item.partition("=")
+        if key not in EXPERIMENTS or not value.replace(".", "", 1).isdigit():
+            parser.error(f"--time-limit takes NAME=S with NAME one of {', '.join(EXPERIMENTS)}, got {item!r}")
+        limits[key] = float(value)
     print(f"# {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, load {os.getloadavg()[0]:.1f} "
           f"on {os.cpu_count()} cores", flush=True)
     print(HEADER, flush=True)
     for name in args.only:
         for scale in args.scales:
-            r = measure(name, scale, budgets.get(name))
+            r = measure(name, scale, budgets.get(name), limits.get(name))
             if r is None:
                 print(f"| {name} | | {scale} | the same as none (S = I) | | | | | | | |", flush=True)
                 continue

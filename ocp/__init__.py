@@ -44,6 +44,7 @@ from .export import export_result  # noqa: E402
 from .keyframes import CenterOfMassKeyframe, Keyframe, StateKeyframe  # noqa: E402
 from .problem import KeyframeProblem, ProblemFunctions  # noqa: E402
 from .results import Result, load_result, save_result  # noqa: E402
+from .scaling import CONTROL_SCALES, ScaledControls  # noqa: E402
 from .scenario import Scenario, load_scenario  # noqa: E402
 from .shapes import ShapeKeyframe  # noqa: E402
 from .solution import Iterate, Solution, Status  # noqa: E402
@@ -52,6 +53,7 @@ from .solvers import LBFGS, AbstractSolver, Ipopt  # noqa: E402
 from .trajectory import Trajectory  # noqa: E402
 
 __all__ = [
+    "CONTROL_SCALES",
     "LBFGS",
     "AbstractSolver",
     "CenterOfMassKeyframe",
@@ -69,6 +71,7 @@ __all__ = [
     "Result",
     "Scenario",
     "ShapeKeyframe",
+    "ScaledControls",
     "SharedForce",
     "SizeWarning",
     "Solution",
