@@ -44,7 +44,7 @@ from .rollout import (
     segments_wanted,
     single_output,
 )
-from .scaling import ScaledControls
+from .scaling import ScaledControls, physical_callback, scaled_functions
 from .scaling import control_scale as _control_scale
 from .trajectory import Trajectory
 
@@ -379,9 +379,9 @@ class KeyframeProblem:
         out = copy.copy(self)
         fields = {"controls": ScaledControls(self.controls, s), "scale": None, "control_scale": None,
                   "u_bounds": None if self.u_bounds is None else (self.u_bounds[0] / s, self.u_bounds[1] / s),
-                  "graph": _scaled_functions(self.graph, s, inline=True), "_calls": {}, "unscaled": self}
+                  "graph": scaled_functions(self.graph, s, inline=True), "_calls": {}, "unscaled": self}
         fields["functions"] = (fields["graph"] if self.functions is self.graph
-                               else _scaled_functions(self.functions, s, inline=False))
+                               else scaled_functions(self.functions, s, inline=False))
         for name, value in fields.items():
             object.__setattr__(out, name, value)
         return out
@@ -406,13 +406,7 @@ class KeyframeProblem:
 
     def physical_callback(self, callback):
         """``callback`` receiving each :class:`ocp.Iterate` with u = s ⊙ ũ [N] (the solver's sees ũ)."""
-        if self.scale is None or callback is None:
-            return callback
-        s = self.scale
-
-        def physical(iterate):
-            return callback(iterate if iterate.u is None else dataclasses.replace(iterate, u=iterate.u * s))
-        return physical
+        return physical_callback(callback, self.scale)
 
     def replace(self, **changes) -> KeyframeProblem:
         """A copy with some constructor arguments changed (x0, v0, keyframes, alpha, …)."""
@@ -439,28 +433,6 @@ class KeyframeProblem:
 
     def _scale_name(self) -> str:
         return self.control_scale if isinstance(self.control_scale, str) else "array"
-
-
-def _scaled_functions(functions: ProblemFunctions, s: np.ndarray, inline: bool) -> ProblemFunctions:
-    """``functions`` of u as functions of ũ = u / s: φ(s ⊙ ũ), (φ, s ⊙ ∇φ), Q(s ⊙ ũ); errors unchanged.
-
-    inline : inline the wrapped graph (an interpreted graph, so that second derivatives
-        exist); otherwise a call (compiled C stays one call).
-    """
-    S = ca.DM(s)
-    u = ca.MX.sym("u", s.size)
-    p = ca.MX.sym("p", functions.objective.size1_in(1))
-
-    def call(fn):
-        return fn.call([S * u, p], inline, False)
-    Q, = call(functions.simulate)
-    phi, = call(functions.objective)
-    f, g = call(functions.objective_gradient)
-    return ProblemFunctions(
-        simulate=ca.Function("simulate", [u, p], [Q], ["u", "p"], ["Q"]),
-        objective=ca.Function("objective", [u, p], [phi], ["u", "p"], ["phi"]),
-        objective_gradient=ca.Function("objective_gradient", [u, p], [f, S * g], ["u", "p"], ["phi", "grad"]),
-        keyframe_errors=functions.keyframe_errors, compile_info=functions.compile_info)
 
 
 # ---------------------------------------------------------------------------- checks at construction

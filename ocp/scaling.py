@@ -40,6 +40,7 @@ problem (:meth:`ocp.KeyframeProblem.scaled`) and maps its result back to forces 
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import casadi as ca
@@ -49,7 +50,7 @@ import scipy.sparse as sps
 from . import _checks
 from .controls import ControlMap
 
-__all__ = ["CONTROL_SCALES", "ScaledControls", "control_scale"]
+__all__ = ["CONTROL_SCALES", "ScaledControls", "control_scale", "physical_callback", "scaled_functions"]
 
 #: The named settings of ``control_scale`` (see the module docstring).
 CONTROL_SCALES = ("none", "mass", "impulse", "jacobi")
@@ -177,3 +178,34 @@ class ScaledControls(ControlMap):
     def fit(self, forces, n_steps, n_particles, dim):
         u = self.base.fit(forces, n_steps, n_particles, dim)
         return u / self.scale.reshape(u.shape)
+
+
+def scaled_functions(functions, s: np.ndarray, inline: bool):
+    """A problem's ``functions`` (:class:`ocp.ProblemFunctions`) of u as functions of ũ = u / s.
+
+    simulate Q(s ⊙ ũ), objective φ(s ⊙ ũ), objective_gradient (φ, s ⊙ ∇φ)(s ⊙ ũ); keyframe_errors
+    (of the states) and compile_info unchanged. inline : inline the wrapped graph (an interpreted
+    graph, so that second derivatives exist); otherwise a call (compiled C stays one call).
+    """
+    S = ca.DM(s)
+    u = ca.MX.sym("u", s.size)
+    p = ca.MX.sym("p", functions.objective.size1_in(1))
+
+    def call(fn):
+        return fn.call([S * u, p], inline, False)
+    (Q,), (phi,), (f, g) = call(functions.simulate), call(functions.objective), call(functions.objective_gradient)
+    return dataclasses.replace(
+        functions,
+        simulate=ca.Function("simulate", [u, p], [Q], ["u", "p"], ["Q"]),
+        objective=ca.Function("objective", [u, p], [phi], ["u", "p"], ["phi"]),
+        objective_gradient=ca.Function("objective_gradient", [u, p], [f, S * g], ["u", "p"], ["phi", "grad"]))
+
+
+def physical_callback(callback, s: np.ndarray | None):
+    """``callback`` receiving each :class:`ocp.Iterate` with u = s ⊙ ũ [N] (the solver's iterates are ũ)."""
+    if s is None or callback is None:
+        return callback
+
+    def physical(iterate):
+        return callback(iterate if iterate.u is None else dataclasses.replace(iterate, u=iterate.u * s))
+    return physical
