@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # Single-threaded BLAS in tests: the problems are small and the machine is shared.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+# A shell that starts pytest in the background (`pytest &` in a script) makes it ignore SIGINT,
+# and children inherit that: the Ctrl-C tests (in this process and in `keyframe run`
+# subprocesses) need Ctrl-C delivered, so an ignored SIGINT gets Python's usual handler back.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def load_example(name: str):
