@@ -12,6 +12,7 @@ import pytest
 from helpers import free_particles, path_flock, shape_flock
 from PIL import Image
 
+import models
 import ocp
 from ocp.plotting import effort as effort_module
 from ocp.plotting.draw import union_outline
@@ -128,6 +129,16 @@ def test_effort_plot_draws_max_and_rms_and_the_wander(tmp_path):
     assert texts == ["#1", "#2"]
     with Image.open(tmp_path / "effort.png") as im:
         assert im.width > 300
+
+
+def test_effort_plot_gives_keyframes_sharing_a_step_one_label_inside_the_axes():
+    model = models.FreeParticles(2, 2)
+    kfs = [ocp.StateKeyframe(3, x=np.ones((2, 2))), ocp.StateKeyframe(6, x=np.zeros((2, 2))),
+           ocp.CenterOfMassKeyframe(6, [0.5, 0.5])]
+    problem = ocp.KeyframeProblem(model, np.zeros((2, 2)), np.zeros((2, 2)), 6, 0.1, kfs)
+    fig = ocp.plotting.plot_effort(problem, ocp.solve(problem, ocp.LBFGS(max_iter=3)))
+    texts = {t.get_text(): t.get_horizontalalignment() for t in fig.axes[0].texts}
+    assert texts == {"#1": "center", "#2, #3": "right"}   # the last step's label ends at the right edge
 
 
 # ---------------------------------------------------------------------------- convergence

@@ -16,7 +16,7 @@ from matplotlib.figure import Figure
 
 from ._motion import motion
 from .figures import save_figure
-from .labels import keyframe_number
+from .labels import keyframe_number, keyframes_by_step
 
 __all__ = ["control_forces", "natural_forces", "plot_effort"]
 
@@ -66,11 +66,14 @@ def plot_effort(problem, result, path=None, *, title=None):
     for (label, values), style in zip(natural_forces(problem).items(), ("--", ":"), strict=False):
         ax.plot(t, values, style, color="0.35", lw=1.2, label=label)
     top = 1.08 * ax.get_ylim()[1]
-    for k, kf in enumerate(problem.keyframes):
-        ax.axvline(kf.step * problem.dt, color="0.6", ls=":", lw=0.8)
-        ax.text(kf.step * problem.dt, top, keyframe_number(k), ha="center", va="bottom", fontsize=8)
+    end = problem.n_steps * problem.dt
+    for step, ks in keyframes_by_step(problem.keyframes):
+        at = step * problem.dt
+        ax.axvline(at, color="0.6", ls=":", lw=0.8)
+        ha = "right" if at >= end - 1e-12 else "left" if at <= 1e-12 else "center"
+        ax.text(at, top, ", ".join(keyframe_number(k) for k in ks), ha=ha, va="bottom", fontsize=8)
     ax.set_ylim(0, top)
-    ax.set_xlim(0, problem.n_steps * problem.dt)
+    ax.set_xlim(0, end)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("control force per particle [N]")
     ax.grid(True, alpha=0.3)

@@ -9,12 +9,21 @@ from __future__ import annotations
 
 from ..keyframes import CenterOfMassKeyframe, StateKeyframe
 
-__all__ = ["keyframe_label", "keyframe_number", "keyframe_unit", "solver_title"]
+__all__ = ["keyframe_label", "keyframe_number", "keyframe_unit", "keyframes_by_step", "solver_title"]
 
 
 def keyframe_number(k: int) -> str:
     """"#k+1": the name of ``problem.keyframes[k]`` (0-based k) everywhere."""
     return f"#{k + 1}"
+
+
+def keyframes_by_step(keyframes) -> list[tuple[int, list[int]]]:
+    """[(step n, [indices k of the keyframes at n])] in order of step (keyframes sharing a step
+    share one label, e.g. "#2, #3")."""
+    steps: dict[int, list[int]] = {}
+    for k, kf in enumerate(keyframes):
+        steps.setdefault(int(kf.step), []).append(k)
+    return sorted(steps.items())
 
 
 def keyframe_unit(kf) -> str:

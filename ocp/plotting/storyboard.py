@@ -24,7 +24,7 @@ from ..shapes import ShapeKeyframe
 from ._motion import motion
 from .draw import TARGET_COLOR, TARGET_FILL, draw_obstacles, draw_targets_2d, draw_targets_3d
 from .figures import save_figure
-from .labels import keyframe_number, keyframe_unit
+from .labels import keyframe_number, keyframe_unit, keyframes_by_step
 
 __all__ = ["plot_storyboard", "storyboard_steps"]
 
@@ -37,9 +37,8 @@ PATH_COLOR, START_COLOR, STATE_COLOR, REFERENCE_COLOR = "tab:blue", "tab:green",
 
 def storyboard_steps(keyframes) -> list[tuple[int, list[int]]]:
     """[(step n, [indices k of the keyframes at n])], the start (step 0) first, in order of step."""
-    panels = {0: []}
-    for k, kf in enumerate(keyframes):
-        panels.setdefault(int(kf.step), []).append(k)
+    panels = dict(keyframes_by_step(keyframes))
+    panels.setdefault(0, [])
     return sorted(panels.items())
 
 
