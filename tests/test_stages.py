@@ -39,6 +39,7 @@ name = "first"
 keyframes = [1]
 weights = [3.0]
 alpha = 1e-2
+smoothness = 0.5
 max_iter = 5
 smoke = { max_iter = 2 }
 
@@ -97,6 +98,13 @@ def test_stages_choose_keyframes_weights_alpha_and_budgets():
     assert (first.name, first.keyframes, first.max_iter) == ("first", (1,), 5)
     assert second.name == "stage 2" and second.keyframes == (2, 1) and second.max_iter == 4
     assert first.problem.alpha == 1e-2 and second.problem.alpha == s.problem.alpha
+    assert first.problem.smoothness == 0.5 and second.problem.smoothness == s.problem.smoothness == 0.0
+    # β is a parameter: the stage's p carries it, so φ differs by exactly ½ β Σ‖C_{n+1}u − C_n u‖²
+    u = np.random.default_rng(0).normal(size=first.problem.n_controls)
+    rough = first.problem.replace(smoothness=0.0)
+    forces = np.asarray(first.problem.controls.apply(u, first.problem.n_steps, first.problem.model.n_particles, 2))
+    assert first.problem.objective(u) - rough.objective(u) == pytest.approx(
+        0.25 * np.sum(np.diff(forces, axis=0) ** 2), rel=1e-9)
     assert [kf.weight for kf in first.problem.keyframes] == [3.0]
     assert first.problem.keyframes[0].step == s.problem.keyframes[0].step
     assert [type(kf) for kf in second.problem.keyframes] == [type(s.problem.keyframes[1]), type(s.problem.keyframes[0])]
@@ -135,6 +143,8 @@ def test_a_coarse_stage_is_transferred_to_the_full_resolution():
     ("keyframes = [1]\nweights = [1.0, 2.0]", r"one number >= 0 per chosen keyframe \(1\)"),
     ("max_iter = -1", r"max_iter must be >= 0"),
     ("alpha = -1.0", r"alpha must be >= 0"),
+    ("smoothness = -0.5", r"\[\[stages\]\] #1: smoothness must be >= 0"),
+    ("smoothness = \"high\"", r"smoothness"),
     ("max_iters = 3", r"max_iters.*did you mean 'max_iter'"),
     ("rows = 3", r"stage's problem could not be built|rows"),
 ])

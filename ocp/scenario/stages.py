@@ -13,8 +13,8 @@ settings), which is always solved last::
     smoke = { max_iter = 20 }  # what changes in smoke runs
 
 Keys: ``name``; ``keyframes`` (default all); ``weights`` (one per chosen
-keyframe, replacing theirs); ``alpha``; ``max_iter``; the sizes ``n_steps``,
-``n_agents``, ``n_particles``, ``rows``, ``cols`` and a ``[stages.model]`` table,
+keyframe, replacing theirs); ``alpha``; ``smoothness`` (β); ``max_iter``; the sizes
+``n_steps``, ``n_agents``, ``n_particles``, ``rows``, ``cols`` and a ``[stages.model]`` table,
 merged into the scenario as ``[smoke]`` merges its own; ``smoke``, a table of
 these keys that wins in smoke runs. At another resolution the keyframes are
 read again (select particles by ``rows = [-1]`` or ``nearest`` so that they exist
@@ -41,7 +41,8 @@ from .smoke import _SIZE_KEYS
 __all__ = ["Stage", "carry_controls", "solve_stages"]
 
 _RESOLUTION_KEYS = ("n_steps",) + _SIZE_KEYS
-_STAGE_KEYS = ["name", "keyframes", "weights", "alpha", "max_iter", "model", "smoke", *_RESOLUTION_KEYS]
+_STAGE_KEYS = ["name", "keyframes", "weights", "alpha", "smoothness", "max_iter", "model", "smoke",
+               *_RESOLUTION_KEYS]
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,11 +103,12 @@ def _read_stage(ctx, data, spec, k, problem, smoke, build) -> Stage:
             table.fail("weights", f"{where}: weights must hold one number >= 0 per chosen keyframe ({len(chosen)})")
         chosen = [dataclasses.replace(kf, weight=float(w)) for kf, w in zip(chosen, weights)]
     changes = {"keyframes": chosen}
-    if "alpha" in spec:
-        alpha = table.get("alpha", kind="real")
-        if alpha < 0:
-            table.fail("alpha", f"{where}: alpha must be >= 0")
-        changes["alpha"] = float(alpha)
+    for key, symbol in (("alpha", "alpha"), ("smoothness", "smoothness")):
+        if key in spec:
+            value = table.get(key, kind="real")
+            if not np.isfinite(value) or value < 0:
+                table.fail(key, f"{where}: {symbol} must be >= 0 and finite, got {value!r}")
+            changes[key] = float(value)
     try:
         stage_problem = base.replace(**changes)
     except (TypeError, ValueError) as exc:
