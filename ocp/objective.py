@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-__all__ = ["ParameterLayout", "Parameters", "applied_forces", "control_roughness", "keyframe_costs",
+__all__ = ["ParameterLayout", "Parameters", "applied_forces", "control_forces", "control_roughness", "keyframe_costs",
            "objective", "objective_of_states"]
 
 
@@ -165,14 +165,23 @@ Parameters = ParameterLayout
 
 
 # ---------------------------------------------------------------------------- the one assembly
-def applied_forces(problem, u):
-    """C_n u + e_n for every step: MX (n_particles*dim, n_steps), column n acting at step n.
+def control_forces(problem, u):
+    """C_n u for every step: MX (n_particles*dim, n_steps) [N], column n acting at step n.
 
-    ``problem`` is an :class:`ocp.KeyframeProblem`; ``u`` the flat MX controls
-    (n_controls,); e_n are the model's exogenous forces (``problem.exogenous``).
+    ``problem`` is an :class:`ocp.KeyframeProblem`; ``u`` the flat MX controls (n_controls,).
+    Build it once per graph and hand it to :func:`applied_forces` and :func:`objective_of_states`.
     """
     model = problem.model
-    forces = problem.controls.forces(u, problem.n_steps, model.n_particles, model.dim)
+    return problem.controls.forces(u, problem.n_steps, model.n_particles, model.dim)
+
+
+def applied_forces(problem, u, forces=None):
+    """C_n u + e_n for every step: MX (n_particles*dim, n_steps), column n acting at step n.
+
+    e_n are the model's exogenous forces (``problem.exogenous``); ``forces`` the control
+    forces C_n u of :func:`control_forces` if the caller built them (else built here).
+    """
+    forces = control_forces(problem, u) if forces is None else forces
     return forces if problem.exogenous is None else forces + ca.DM(problem.exogenous)
 
 
@@ -187,8 +196,11 @@ def control_roughness(forces):
     return float(np.sum(change**2)) if isinstance(forces, np.ndarray) else ca.sumsqr(change)
 
 
-def objective_of_states(problem, Q_all, u, p):
+def objective_of_states(problem, Q_all, u, p, forces=None):
     """φ(u, Q) from the states Q_all = [q_0 … q_N] (n_state, N+1), the flat controls u and p (MX scalar).
+
+    forces : the control forces C_n u of :func:`control_forces`, if the caller built them
+        for its rollout (so that the graph holds them once); else built here.
 
     Single shooting passes the rollout's states, multiple shooting its state
     variables, the adjoint reference a symbol: the same φ in all three. The
@@ -197,5 +209,5 @@ def objective_of_states(problem, Q_all, u, p):
     """
     model = problem.model
     effort = problem.controls.effort(u, problem.n_steps, model.n_particles, model.dim)
-    roughness = control_roughness(problem.controls.forces(u, problem.n_steps, model.n_particles, model.dim))
+    roughness = control_roughness(control_forces(problem, u) if forces is None else forces)
     return objective(Q_all, effort, p, problem.layout, problem.keyframes, model, roughness)

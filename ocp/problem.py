@@ -33,7 +33,7 @@ from ._buffers import BufferedFunction, all_finite
 from .controls import ControlMap, PerParticleForces
 from .errors import DivergenceError, StabilityWarning
 from .keyframes import Keyframe
-from .objective import ParameterLayout, applied_forces, keyframe_costs, objective_of_states
+from .objective import ParameterLayout, applied_forces, control_forces, keyframe_costs, objective_of_states
 from .rollout import (
     StoredColumns,
     build_rollout,
@@ -224,12 +224,14 @@ class KeyframeProblem:
         u = ca.MX.sym("u", self.n_controls)
         p = ca.MX.sym("p", self.layout.size)
         q0 = p[self.layout.q0]
-        Q_all = ca.horzcat(q0, self.rollout(q0, applied_forces(self, u)))
+        F = control_forces(self, u)
+        applied = applied_forces(self, u, F)
+        Q_all = ca.horzcat(q0, self.rollout(q0, applied))
         if self.segments is None:
-            phi = objective_of_states(self, Q_all, u, p)
+            phi = objective_of_states(self, Q_all, u, p, F)
         else:       # the gradient's forward sweep keeps only the segment-end states
-            states = checkpointed_states(self.step_function, q0, applied_forces(self, u), self.segments, self.base)
-            phi = objective_of_states(self, StoredColumns(states), u, p)
+            states = checkpointed_states(self.step_function, q0, applied, self.segments, self.base)
+            phi = objective_of_states(self, StoredColumns(states), u, p, F)
         Qs = ca.MX.sym("Q", model.n_state, N + 1)
         counts = ca.DM([kf.count(model) for kf in self.keyframes])
         errors = ca.sqrt(keyframe_costs(Qs, p, self.layout, self.keyframes, model, method="error_cost") / counts)
@@ -384,7 +386,7 @@ class KeyframeProblem:
         out = copy.copy(self)
         fields = {"controls": ScaledControls(self.controls, s), "scale": None, "control_scale": None,
                   "u_bounds": None if self.u_bounds is None else (self.u_bounds[0] / s, self.u_bounds[1] / s),
-                  "graph": scaled_functions(self.graph, s, inline=True), "_calls": {}, "unscaled": self}
+                  "graph": scaled_functions(self.graph, s, inline=True), "_calls": {}}
         fields["functions"] = (fields["graph"] if self.functions is self.graph
                                else scaled_functions(self.functions, s, inline=False))
         for name, value in fields.items():

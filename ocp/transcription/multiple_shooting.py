@@ -25,7 +25,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ..objective import applied_forces, objective_of_states
+from ..objective import applied_forces, control_forces, objective_of_states
 from .nlp import NLP, control_bounds, force_limit_constraints
 
 __all__ = ["transcribe", "expanded_step"]
@@ -66,11 +66,12 @@ def transcribe(problem, u0: np.ndarray) -> NLP:
     Q = ca.MX.sym("Q", ns, N)
     p = ca.MX.sym("p", problem.layout.size)
     q0 = p[problem.layout.q0]
-    forces = applied_forces(problem, u)                          # (n*d, N): column n is C_n u + e_n
+    F = control_forces(problem, u)                               # (n*d, N): column n is C_n u
+    forces = applied_forces(problem, u, F)                       # ... + e_n
     Q_all = ca.horzcat(q0, Q)                                    # (n_state, N+1)
     f_all = expanded_step(problem.step_function).map(N)          # q_{n+1} = f(q_n, C_n u), all n at once
     defects = Q - f_all(Q_all[:, :N], forces)
-    phi = objective_of_states(problem, Q_all, u, p)
+    phi = objective_of_states(problem, Q_all, u, p, F)
     g_force, lbg_force, ubg_force = force_limit_constraints(problem, u)
     w = ca.vertcat(u, ca.vec(Q))
     g = ca.vertcat(ca.vec(defects), g_force)
