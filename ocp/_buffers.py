@@ -12,11 +12,18 @@ arrays the caller owns (fresh ones by default, so a result never changes
 under its holder). The numbers are those of the plain call, bit for bit: the
 same evaluation routine runs, only the conversion is skipped.
 
+Compiled problems: given the ``native`` caller of the same generated symbol
+(:mod:`ocp.codegen.native`, bound by ``compile_problem``), the C is called
+directly instead of through ``Function.buffer``, with a work vector whose pages
+the caller never touches (CasADi's buffer zero-fills all ``sz_w`` doubles,
+most of which the generated code never writes). Same numbers, bit for bit;
+less memory (benchmarks/README.md, "Peak memory").
+
 Thread safety: one buffer (and work vector) is not reentrant, so each
 BufferedFunction holds a lock. A thread that finds it busy evaluates through
-a private buffer of its own instead of waiting (allocating one work vector
-for that call), so concurrent calls from several threads are safe and give the
-same numbers as serial ones.
+a private buffer (or private native workspace) of its own instead of waiting,
+allocating one work vector for that call, so concurrent calls from several
+threads are safe and give the same numbers as serial ones.
 """
 
 from __future__ import annotations
@@ -35,10 +42,15 @@ class BufferedFunction:
 
     fn : any ``casadi.Function`` (compiled C or the interpreted graph) with dense
         inputs and outputs; input i has ``fn.nnz_in(i)`` entries, column-major.
+    native : None, or the direct caller of ``fn``'s generated symbol (an
+        ``ocp.codegen.native.NativeFunction`` whose ``fn`` is this very Function; one
+        made for another Function is ignored). ``direct`` says which path runs.
     """
 
-    def __init__(self, fn: ca.Function):
+    def __init__(self, fn: ca.Function, native=None):
         self.fn = fn
+        self.native = native if native is not None and native.fn is fn else None
+        self.direct = self.native is not None
         self.nnz_in = [fn.nnz_in(i) for i in range(fn.n_in())]
         self.nnz_out = [fn.nnz_out(i) for i in range(fn.n_out())]
         self._lock = threading.Lock()
@@ -62,13 +74,22 @@ class BufferedFunction:
         if self._lock.acquire(blocking=False):
             try:
                 if self._shared is None:
-                    self._shared = self.fn.buffer()
-                _run(*self._shared, ins, outs)
+                    self._shared = self._new_buffer()
+                self._run(self._shared, ins, outs)
             finally:
                 self._lock.release()
         else:                                    # another thread holds the shared buffer
-            _run(*self.fn.buffer(), ins, outs)
+            self._run(self._new_buffer(), ins, outs)
         return outs
+
+    def _new_buffer(self):
+        return self.native.workspace() if self.direct else self.fn.buffer()
+
+    def _run(self, buffer, ins, outs) -> None:
+        if self.direct:
+            self.native.run(buffer, ins, outs)
+        else:
+            _run(*buffer, ins, outs)
 
 
 def _run(buf, trigger, ins, outs) -> None:

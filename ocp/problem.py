@@ -308,7 +308,8 @@ class KeyframeProblem:
             object.__setattr__(self, "_calls", calls)
         call = calls.get((name, id(fn)))
         if call is None or call.fn is not fn:
-            call = calls[(name, id(fn))] = BufferedFunction(fn)
+            native = getattr(self.functions.compile_info, "native", None) or {}   # compiled: direct C calls
+            call = calls[(name, id(fn))] = BufferedFunction(fn, native.get(name))
         return call
 
     def _states(self, u) -> np.ndarray:

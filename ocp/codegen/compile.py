@@ -20,7 +20,7 @@ import re
 import shlex
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
@@ -28,7 +28,7 @@ import casadi as ca
 
 from ..errors import CodegenWarning, CompileError
 from ..problem import KeyframeProblem, ProblemFunctions
-from . import cache
+from . import cache, native
 
 __all__ = ["DEFAULT_FLAGS", "CompileInfo", "compile_problem", "generate_source"]
 
@@ -72,6 +72,11 @@ class CompileInfo:
     time_compile : seconds spent in the compiler (0 on a cache hit).
     time_load : seconds spent verifying and loading the library.
     reason : why the problem is not compiled ("" if it is).
+    direct_calls : the functions called straight through ctypes with an untouched work vector
+        (:mod:`ocp.codegen.native`); the others go through ``Function.buffer``.
+    direct_call_reason : why a compiled function is not in ``direct_calls`` ("" if all are).
+    native : name -> :class:`ocp.codegen.native.NativeFunction` of ``direct_calls``
+        (what the problem's evaluation methods call; not part of the record's value).
     """
 
     compiled: bool
@@ -86,6 +91,9 @@ class CompileInfo:
     time_compile: float = 0.0
     time_load: float = 0.0
     reason: str = ""
+    direct_calls: tuple[str, ...] = ()
+    direct_call_reason: str = ""
+    native: dict = field(default_factory=dict, repr=False, compare=False)
 
 
 # ---------------------------------------------------------------------------- source
@@ -259,6 +267,7 @@ class _Loaded(NamedTuple):
 
     entry: cache.Entry
     functions: dict[str, ca.Function]  # ProblemFunctions.NAMES -> casadi.external
+    copy: Path  # the verified private copy of the library that was loaded
     cache_hit: bool
     persistent: bool  # the entry is in the cache folder (not a private temporary one)
     time_compile: float  # [s], 0 on a hit
@@ -277,9 +286,9 @@ def _lookup_or_build(folder: cache.CacheDir, key: str, source: str, argv: list[s
     """
     t0 = time.perf_counter()
     entry = cache.Entry(folder.path, key)
-    functions = _load(entry)
-    if functions is not None:
-        return _Loaded(entry, functions, True, folder.persistent, 0.0, time.perf_counter() - t0)
+    found = _load(entry)
+    if found is not None:
+        return _Loaded(entry, *found, True, folder.persistent, 0.0, time.perf_counter() - t0)
     meta = {"compiler": argv, "flags": list(flags), "casadi": ca.__version__,
             "cpu": cache.cpu_identity().splitlines()[:3], "problem": description,
             "source_bytes": len(source.encode())}
@@ -299,9 +308,9 @@ def _lookup_or_build(folder: cache.CacheDir, key: str, source: str, argv: list[s
         time_compile = entry.build(source, argv, flags, meta)
     t1 = time.perf_counter()
     for attempt in range(1, _LOAD_ATTEMPTS + 1):
-        functions = _load(entry)
-        if functions is not None:
-            return _Loaded(entry, functions, False, persistent, time_compile, time.perf_counter() - t1)
+        found = _load(entry)
+        if found is not None:
+            return _Loaded(entry, *found, False, persistent, time_compile, time.perf_counter() - t1)
         if attempt < _LOAD_ATTEMPTS:
             time.sleep(_LOAD_BACKOFF * attempt)
     if entry.load_error:  # verified, but not a library CasADi can load
@@ -312,8 +321,9 @@ def _lookup_or_build(folder: cache.CacheDir, key: str, source: str, argv: list[s
                        f"files kf-{entry.key}.* from {entry.folder} and try again.")
 
 
-def _load(entry: cache.Entry) -> dict[str, ca.Function] | None:
-    """The verified library's functions by name, or None if it is missing, stale, corrupt or untrusted.
+def _load(entry: cache.Entry) -> tuple[dict[str, ca.Function], Path] | None:
+    """(The verified library's functions by name, the private copy loaded), or None if it is missing,
+    stale, corrupt or untrusted.
 
     What is loaded is a private copy whose hash was checked (:meth:`cache.Entry.verified_copy`),
     never the cache file itself, so the file cannot be swapped between the check and the load.
@@ -322,7 +332,7 @@ def _load(entry: cache.Entry) -> dict[str, ca.Function] | None:
     if copy is None:
         return None
     try:
-        return {name: ca.external(name, str(copy)) for name in ProblemFunctions.NAMES}
+        return {name: ca.external(name, str(copy)) for name in ProblemFunctions.NAMES}, copy
     except RuntimeError as exc:
         entry.load_error = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
         return None
@@ -330,7 +340,9 @@ def _load(entry: cache.Entry) -> dict[str, ca.Function] | None:
 
 def _info(loaded: _Loaded, argv: list[str], flags: tuple[str, ...], source: str,
           time_generate: float) -> CompileInfo:
+    direct, why_not = native.bind_all(loaded.copy, loaded.functions, prefix=_LIBRARY + "_")
     return CompileInfo(compiled=True, library=loaded.entry.library, key=loaded.entry.key, compiler=tuple(argv),
                        flags=flags, cache_hit=loaded.cache_hit, persistent=loaded.persistent,
                        source_bytes=len(source.encode()), time_generate=time_generate,
-                       time_compile=loaded.time_compile, time_load=loaded.time_load)
+                       time_compile=loaded.time_compile, time_load=loaded.time_load,
+                       direct_calls=tuple(direct), direct_call_reason=why_not, native=direct)
