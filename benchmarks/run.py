@@ -4,6 +4,7 @@ Usage::
 
     python benchmarks/run.py [--scenario cloth-20|cloth-50|flock-100|all] [--repeats N]
                              [--out benchmarks/results.md] [--lbfgs-iterations K]
+    python benchmarks/run.py --memory [--scenario ...] [--repeats N]   # only the peak-memory rows
 
 Scenarios
 ---------
@@ -41,7 +42,12 @@ What is measured (per scenario)
 * peak memory: in a fresh subprocess per measurement, the peak RSS (VmHWM, reset
   through /proc/self/clear_refs just before the call) minus the RSS before one
   gradient evaluation, with the inputs and the output array already allocated;
-  compared with the bytes of the stored trajectory, (n_steps + 1)·n_state·8.
+  compared with the bytes of the stored trajectory, (n_steps + 1)·n_state·8. The
+  compiled gradient is measured called directly (``ocp.codegen.native``, a work
+  vector of untouched pages, as the evaluation methods call it), through
+  ``Function.buffer`` (CasADi's zero-filled work vector), and as the API calls it
+  (``benchmarks/peak_memory.py``). ``--memory`` runs only these rows (no JAX) and
+  times φ + ∇φ through both paths.
 * the optimiser's own share of an L-BFGS iteration: ``ocp.solve`` with
   ``ocp.LBFGS(max_iter=K)`` on the compiled problem (the default method, "auto",
   which is the two-loop path on these unbounded problems), and the same with
@@ -63,7 +69,6 @@ import json
 import os
 import platform
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -81,10 +86,13 @@ REPO = Path(__file__).resolve().parents[1]
 
 import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402
+from peak_memory import measure_memory, memory_only, memory_rows, memory_table_rows  # noqa: E402, F401
+from peak_memory import status_kb as _status_kb  # noqa: E402, F401  (memory_floor.py, long_horizon.py)
 
 import models  # noqa: E402
 import ocp  # noqa: E402
 from ocp import codegen  # noqa: E402
+from ocp._buffers import BufferedFunction  # noqa: E402  (what the evaluation methods call)
 
 SCENARIOS = ("cloth-20", "cloth-50", "flock-100")
 FD_COORDINATES = 8          # K: finite-difference coordinates actually evaluated
@@ -187,88 +195,6 @@ def measure_compile(problem) -> dict:
             "source_bytes": info.source_bytes, "flags": " ".join(info.flags)}
 
 
-def measure_memory(name: str, kind: str, compiled=None, u=None) -> dict:
-    """Peak extra RSS [bytes] of one gradient evaluation, in a fresh subprocess.
-
-    "c": the compiled objective_gradient called zero-copy on numpy arrays (its
-    work vector is allocated inside the measured window); "c-api": the same
-    library called as ``problem.objective_and_gradient`` calls it (a
-    ``BufferedFunction``: its own work vector, a fresh gradient array); "jax": the jitted value_and_grad,
-    compiled and run once before the window. The child loads only what it needs
-    (the library from the cache, or the model for JAX) and fixes glibc's mmap
-    threshold, so memory freed earlier in the process cannot hide the peak.
-    """
-    with tempfile.TemporaryDirectory(prefix="kf-bench-mem-") as folder:
-        job = {"name": name, "kind": kind, "u": str(Path(folder) / "u.npy"), "p": str(Path(folder) / "p.npy")}
-        if kind in ("c", "c-api"):
-            job["library"] = str(compiled.compile_info.library)
-            np.save(job["p"], compiled.parameters)
-        np.save(job["u"], u)
-        env = os.environ | {"MALLOC_MMAP_THRESHOLD_": "65536", "MALLOC_TRIM_THRESHOLD_": "65536"}
-        cmd = [sys.executable, str(Path(__file__).resolve()), "--_memory", json.dumps(job)]
-        run = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=1800)
-    if run.returncode != 0:
-        raise RuntimeError(f"memory subprocess failed:\n{run.stderr[-2000:]}")
-    return json.loads(run.stdout.strip().splitlines()[-1])
-
-
-def _status_kb(field: str) -> int:
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith(field + ":"):
-            return int(line.split()[1])
-    raise KeyError(field)
-
-
-def _memory_child(job: dict) -> None:
-    import gc
-    import resource
-
-    u = np.load(job["u"])
-    if job["kind"] in ("c", "c-api"):
-        fg = ca.external("objective_gradient", job["library"])
-        p = np.load(job["p"])
-        if job["kind"] == "c":
-            grad = np.zeros(u.size)
-            phi = np.zeros(1)
-
-            def evaluate():
-                buf, trigger = fg.buffer()               # allocates the work vector
-                for i, a in enumerate((u, p)):
-                    buf.set_arg(i, memoryview(a))
-                buf.set_res(0, memoryview(phi))
-                buf.set_res(1, memoryview(grad))
-                trigger()
-        else:
-            from ocp._buffers import BufferedFunction  # what KeyframeProblem.objective_and_gradient calls
-
-            call = BufferedFunction(fg)
-
-            def evaluate():
-                f, g = call(u, p)
-                return float(f[0]), g
-    else:
-        _, jax_factory, _ = build(job["name"], problem=False)
-        J = jax_factory()
-        import jax
-
-        shape = J.u_shape
-        uj = jax.numpy.asarray(u.reshape(shape))
-        jax.block_until_ready(J.value_and_grad(uj))   # jit-compiled and run once
-
-        def evaluate():
-            jax.block_until_ready(J.value_and_grad(uj))
-    gc.collect()
-    try:
-        Path("/proc/self/clear_refs").write_text("5")  # reset VmHWM to the current RSS (Linux >= 4.0)
-        reset = True
-    except OSError:
-        reset = False
-    before = _status_kb("VmRSS") if reset else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    evaluate()
-    peak = _status_kb("VmHWM") if reset else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    print(json.dumps({"peak_extra": max(peak - before, 0) * 1024, "method": "VmHWM" if reset else "ru_maxrss"}))
-
-
 def measure_fd(compiled, u, grad, t_objective: float) -> dict:
     """Cost of a forward-difference gradient, from K evaluations, and its agreement."""
     f = Buffered(compiled.functions.objective)
@@ -315,6 +241,7 @@ def run_scenario(name: str, repeats: int, lbfgs_iterations: int, vm_repeats: int
     compiled = problem.compile()                       # the cache entry just built by the default folder
     c_sim, c_fg = Buffered(compiled.functions.simulate), Buffered(compiled.functions.objective_gradient)
     c_obj = Buffered(compiled.functions.objective)
+    api_buffer = BufferedFunction(compiled.functions.objective_gradient)   # the API's path before the direct call
     print(f"[{name}] JAX: jit", flush=True)
     import jax
 
@@ -338,6 +265,7 @@ def run_scenario(name: str, repeats: int, lbfgs_iterations: int, vm_repeats: int
         "c_obj": lambda: c_obj(u, p),
         "api_sim": lambda: compiled.simulate(u),
         "api_grad": lambda: compiled.objective_and_gradient(u),
+        "api_grad_buffer": lambda: api_buffer(u, p),
         "jax_sim": lambda: jax.block_until_ready(J.simulate(uj)),
         "jax_grad": lambda: jax.block_until_ready(J.value_and_grad(uj)),
     }, repeats)
@@ -351,20 +279,8 @@ def run_scenario(name: str, repeats: int, lbfgs_iterations: int, vm_repeats: int
     print(f"[{name}] L-BFGS ({lbfgs_iterations} iterations)", flush=True)
     r |= measure_lbfgs(compiled, lbfgs_iterations)
     print(f"[{name}] peak memory (subprocesses)", flush=True)
-    r["trajectory_bytes"] = trajectory_bytes(problem)
-    for kind in ("c", "c-api", "jax"):
-        m = measure_memory(name, kind, compiled, u)
-        r[f"mem_{kind}"] = m["peak_extra"]
-        r["mem_method"] = m["method"]
-    r |= measure_checkpointed_memory(problem, name, u)
+    r |= memory_rows(name, problem, compiled, u)
     return r
-
-
-def measure_checkpointed_memory(problem, name: str, u) -> dict:
-    """Issue 12: peak memory of one compiled ∇φ with ``checkpoints=⌈√N⌉`` (two-level checkpointing)."""
-    k = int(np.ceil(np.sqrt(problem.n_steps)))
-    compiled = problem.replace(checkpoints=k).compile()
-    return {"ck_K": k, "mem_ck": measure_memory(name, "c", compiled, u)["peak_extra"]}
 
 
 def api_targets(r: dict) -> list[tuple]:
@@ -460,6 +376,8 @@ def markdown(results: list[dict], info: dict, repeats: int) -> str:
     t += row("C vs VM: rel. error ∇φ", lambda r: f"{r['vm_rel_g']:.0e}")
     t += row("simulate via Python API, C", lambda r: _ms(r["api_sim"]))
     t += row("φ + ∇φ via Python API, C", lambda r: _ms(r["api_grad"]))
+    t += row("φ + ∇φ via Python API through Function.buffer (before the direct call)",
+             lambda r: _ms(r["api_grad_buffer"]))
     t += row("**via Python API / kernel: simulate, φ + ∇φ**",
              lambda r: f"{r['api_sim'] / r['c_sim']:.2f} / {r['api_grad'] / r['c_grad']:.2f}")
     t += row("finite-difference ∇φ, C (extrapolated)", lambda r: _s(r["fd_total"]))
@@ -469,14 +387,7 @@ def markdown(results: list[dict], info: dict, repeats: int) -> str:
     t += row("generated source", lambda r: _mb(r["source_bytes"]))
     t += row("JAX jit (first call)", lambda r: _s(r["jax_jit"]))
     t += row("stored trajectory (N+1)·n_state·8", lambda r: _mb(r["trajectory_bytes"]))
-    t += row("peak memory of ∇φ, C (× trajectory)",
-             lambda r: f"{_mb(r['mem_c'])} ({r['mem_c'] / r['trajectory_bytes']:.2f}×)")
-    t += row("peak memory of ∇φ, C, checkpoints = ⌈√N⌉ (× trajectory)",
-             lambda r: f"{_mb(r['mem_ck'])} ({r['mem_ck'] / r['trajectory_bytes']:.2f}×, K = {r['ck_K']})")
-    t += row("peak memory of ∇φ via Python API, C",
-             lambda r: f"{_mb(r['mem_c-api'])} ({r['mem_c-api'] / r['trajectory_bytes']:.2f}×)")
-    t += row("peak memory of ∇φ, JAX",
-             lambda r: f"{_mb(r['mem_jax'])} ({r['mem_jax'] / r['trajectory_bytes']:.2f}×)")
+    t += memory_table_rows(row)
     for prefix, label in (("lbfgs", "L-BFGS (default: two-loop)"), ("lbfgs_scipy", "L-BFGS-B (scipy)")):
         if f"{prefix}_iterations" not in results[0]:
             continue
@@ -534,14 +445,16 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(REPO / "benchmarks" / "results.md"))
     ap.add_argument("--json", default=None, help="also write the raw numbers to this JSON file")
     ap.add_argument("--implicit", action="store_true", help="also the implicit cloth-50 targets (issue 11)")
-    ap.add_argument("--_memory", help=argparse.SUPPRESS)
+    ap.add_argument("--memory", action="store_true",
+                    help="only the peak-memory rows and φ+∇φ through Function.buffer vs the direct call "
+                         "(prints a table, writes nothing)")
     args = ap.parse_args(argv)
-    if args._memory:
-        _memory_child(json.loads(args._memory))
-        return 0
     if args.repeats < 1:
         ap.error("--repeats must be >= 1")
     names = SCENARIOS if args.scenario == "all" else (args.scenario,)
+    if args.memory:
+        print("\n" + memory_only(names, args.repeats))
+        return 0
     results = [run_scenario(n, args.repeats, args.lbfgs_iterations, args.vm_repeats) for n in names]
     text = markdown(results, machine(), args.repeats)
     if args.implicit:

@@ -41,7 +41,7 @@ __all__ = ["DEFAULT_FLAGS", "CompileInfo", "compile_problem", "generate_source"]
 #: library and would otherwise be called through the PLT. Timings: benchmarks/README.md.
 DEFAULT_FLAGS: tuple[str, ...] = ("-O3", "-fno-semantic-interposition")
 _LINK_FLAGS = ("-fPIC", "-shared")
-_LIBRARY = "keyframe_ocp"  # CodeGenerator name: prefix of the library's exported helper symbols
+_LIBRARY = native.LIBRARY_NAME  # CodeGenerator name: prefix of the library's exported helper symbols
 _UNSUPPORTED = re.compile(r"^\s*#error\s+(.*)$", re.MULTILINE)  # CasADi's marker for parts it cannot generate
 
 # Another process may replace the library between our build and our load (it
@@ -340,7 +340,7 @@ def _load(entry: cache.Entry) -> tuple[dict[str, ca.Function], Path] | None:
 
 def _info(loaded: _Loaded, argv: list[str], flags: tuple[str, ...], source: str,
           time_generate: float) -> CompileInfo:
-    direct, why_not = native.bind_all(loaded.copy, loaded.functions, prefix=_LIBRARY + "_")
+    direct, why_not = native.bind_all(loaded.copy, loaded.functions)
     return CompileInfo(compiled=True, library=loaded.entry.library, key=loaded.entry.key, compiler=tuple(argv),
                        flags=flags, cache_hit=loaded.cache_hit, persistent=loaded.persistent,
                        source_bytes=len(source.encode()), time_generate=time_generate,

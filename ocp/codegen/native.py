@@ -43,7 +43,11 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-__all__ = ["NativeFunction", "Workspace", "bind", "bind_all"]
+__all__ = ["LIBRARY_NAME", "NativeFunction", "Workspace", "bind", "bind_all"]
+
+#: The CodeGenerator name of the compiled library (:mod:`ocp.codegen.compile`): its helper
+#: symbols are ``keyframe_ocp_casadi_int_size`` and so on.
+LIBRARY_NAME = "keyframe_ocp"
 
 _INT = ctypes.c_longlong                 # casadi_int of the generated code ("long long int")
 _PTRS = ctypes.POINTER(ctypes.c_void_p)
@@ -201,7 +205,8 @@ def _check(lib: ctypes.CDLL, name: str, fn: ca.Function, prefix: str) -> tuple[i
     return sz_arg, sz_res, sz_iw, sz_w
 
 
-def bind(library: Path | str, name: str, fn: ca.Function, prefix: str = "") -> tuple[NativeFunction | None, str]:
+def bind(library: Path | str, name: str, fn: ca.Function,
+         prefix: str = LIBRARY_NAME + "_") -> tuple[NativeFunction | None, str]:
     """(the direct caller of symbol ``name`` of ``library``, "") or (None, why not).
 
     library : path of the (verified, already loaded) shared library.
@@ -218,7 +223,7 @@ def bind(library: Path | str, name: str, fn: ca.Function, prefix: str = "") -> t
 
 
 def bind_all(library: Path | str, functions: dict[str, ca.Function],
-             prefix: str = "") -> tuple[dict[str, NativeFunction], str]:
+             prefix: str = LIBRARY_NAME + "_") -> tuple[dict[str, NativeFunction], str]:
     """Direct callers of every Function in ``functions`` (name -> Function) that passes the checks,
     and the reasons ("; "-joined, "" if all pass) for those that do not."""
     found, reasons = {}, []
