@@ -103,7 +103,12 @@ def _run(buf, trigger, ins, outs) -> None:
 
 
 def _flat_input(a, n: int, name: str) -> np.ndarray:
-    arr = np.asarray(a, dtype=float)
+    if np.iscomplexobj(a):
+        raise TypeError(f"input {name!r} is complex; the Function takes real (float64) values")
+    try:
+        arr = np.asarray(a, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"input {name!r} is not an array of numbers ({exc}); pass float64 values") from None
     if arr.size != n:
         raise ValueError(f"input {name!r} has {arr.size} entries; the Function takes {n}")
     arr = arr.reshape(-1)                        # memory order: pass a matrix input column-major
