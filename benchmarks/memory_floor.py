@@ -3,7 +3,7 @@
 Usage::
 
     python benchmarks/memory_floor.py [--scenario cloth-20 cloth-50 flock-100]
-                                      [--checkpointed STEPS] [--no-peak]
+                                      [--checkpointed STEPS] [--no-peak] [--breakdown]
 
 For each scenario of ``benchmarks/run.py`` (same model, horizon, keyframe) it
 prints, in units of the stored trajectory T = (N+1)·n_state·8 bytes:
@@ -23,6 +23,16 @@ prints, in units of the stored trajectory T = (N+1)·n_state·8 bytes:
   outputs are allocated and written before the measured window (dφ/du itself,
   u-sized, is not counted).
 
+* ``written / T``: the entries of the library gradient's work vector that one call
+  actually writes, counted exactly (w filled with a sentinel bit pattern, one direct
+  call through ``ocp.codegen.native``, entries still holding the sentinel counted as
+  unwritten); the direct call's RSS is these pages.
+
+``--breakdown``: for the library gradient, the written entries of each work-vector slot
+of the generated entry function (its ``*wNN=w+offset`` declarations, in T and in units
+of u) and of the region below them (the callees: rollout, adjoint sweep, one step's
+temporaries), read from the generated C.
+
 ``--checkpointed STEPS``: also the checkpointed cloth-20 over STEPS steps
 (``checkpoints="auto"`` under a small budget, i.e. ⌈√N⌉ segments), against
 the bound of issue 12, 3·u + the checkpoints.
@@ -34,6 +44,7 @@ import argparse
 import ctypes
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -129,6 +140,31 @@ def _child(job: dict) -> None:
     print(json.dumps({"peak_extra": max(peak - before, 0) * 1024, "sz_w": sz_w * 8, "status": int(status)}))
 
 
+_SENTINEL = np.uint64(0x7FF8DEAD0000BEEF)   # a NaN no arithmetic produces
+
+
+def written_entries(compiled, u) -> np.ndarray:
+    """(sz_w,) bool: the entries of objective_gradient's work vector one direct call writes."""
+    direct = compiled.compile_info.native["objective_gradient"]
+    ws = direct.workspace()
+    ws.w.view(np.uint64)[:] = _SENTINEL
+    direct.run(ws, [u, compiled.parameters], [np.zeros(1), np.zeros(u.size)])
+    return ws.w.view(np.uint64) != _SENTINEL
+
+
+def breakdown(problem, written: np.ndarray) -> list[tuple[str, int, int]]:
+    """(slot, size, written entries) of each work-vector slot of the generated objective_gradient."""
+    source = ocp.codegen.generate_source(problem)
+    entry = re.search(r"int objective_gradient\(.*?\{\s*return (casadi_f\d+)\(", source, re.S).group(1)
+    body = re.search(rf"static int {entry}\(.*?\n}}\n", source, re.S).group(0)
+    slots = sorted((int(off), name) for name, off in re.findall(r"\*(w\d+)=w\+(\d+)", body))
+    rows = [("below the entry's slots: the callees (rollout, adjoint sweep, one step)", slots[0][0],
+             int(written[:slots[0][0]].sum()))]
+    for (off, name), (end, _) in zip(slots, slots[1:] + [(written.size, "")]):
+        rows.append((f"{entry}: {name}", end - off, int(written[off:end].sum())))
+    return rows
+
+
 def checkpointed_cloth(n_steps: int):
     """The benchmark cloth-20 over n_steps with checkpoints="auto" under a 1 MiB budget (⌈√N⌉ segments)."""
     model = models.Cloth.grid(20, 20)
@@ -146,13 +182,15 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", nargs="+", default=["cloth-20", "cloth-50", "flock-100"], choices=bench.SCENARIOS)
     ap.add_argument("--checkpointed", type=int, default=None, metavar="STEPS")
     ap.add_argument("--no-peak", action="store_true", help="only the work-vector sizes (no compile, no subprocess)")
+    ap.add_argument("--breakdown", action="store_true", help="the written entries of each slot of the library's w")
     args = ap.parse_args(argv)
     cases = [(name, bench.build(name)[0]) for name in args.scenario]
     if args.checkpointed:
         problem = checkpointed_cloth(args.checkpointed)
         cases.append((f"cloth-20 × {args.checkpointed}, checkpointed (K = {len(problem.segments) - 1})", problem))
-    out = ["| scenario | graph | sz_w / T | peak, zero-filled w / T | peak, pages the C touches / T |",
-           "|---|---|---|---|---|"]
+    out = ["| scenario | graph | sz_w / T | peak, zero-filled w / T | peak, pages the C touches / T | written / T |",
+           "|---|---|---|---|---|---|"]
+    parts = []
     for name, problem in cases:
         model = problem.model
         T = (problem.n_steps + 1) * model.n_state * 8
@@ -162,7 +200,7 @@ def main(argv=None) -> int:
             "library objective_gradient (checkpointed)": problem.graph.objective_gradient}
         with tempfile.TemporaryDirectory(prefix="kf-floor-lib-") as folder:
             for label, fn in todo.items():
-                cells = [f"{fn.sz_w() * 8 / T:.2f}", "–", "–"]
+                cells = [f"{fn.sz_w() * 8 / T:.2f}", "–", "–", "–"]
                 if not args.no_peak and not label.startswith(("adj1", "vjp")):
                     if label.startswith("library objective_gradient"):
                         lib, fname, ins = compiled.compile_info.library, "objective_gradient", [u, problem.parameters]
@@ -172,7 +210,13 @@ def main(argv=None) -> int:
                         ins = [q0, u, q0 + 0.01]
                     n_out = [fn.nnz_out(i) for i in range(fn.n_out())]
                     zero, lazy = (measure_peak(Path(lib), fname, ins, n_out, z) for z in (False, True))
-                    cells[1:] = [f"{zero['peak_extra'] / T:.2f}", f"{lazy['peak_extra'] / T:.2f}"]
+                    cells[1:3] = [f"{zero['peak_extra'] / T:.2f}", f"{lazy['peak_extra'] / T:.2f}"]
+                    if label.startswith("library objective_gradient"):
+                        written = written_entries(compiled, u)
+                        cells[3] = f"{8 * written.sum() / T:.2f}"
+                        if args.breakdown:
+                            parts += [f"| {name} | {slot} | {8 * size / T:.2f} T = {size / u.size:.2f} u | "
+                                      f"{8 * n / T:.2f} T |" for slot, size, n in breakdown(problem, written)]
                     if problem.segments is not None:     # issue 12's bound: 3·u + the stored segment ends
                         bound = 3 * u.size * 8 + len(problem.segments) * model.n_state * 8
                         cells[2] += (f" ({lazy['peak_extra'] / bound:.2f}× the bound 3·u + checkpoints; "
@@ -182,6 +226,8 @@ def main(argv=None) -> int:
                 print(out[-1], flush=True)
     print()
     print("\n".join(out))
+    if parts:
+        print("\n| scenario | work-vector slot | size | written |\n|---|---|---|---|\n" + "\n".join(parts))
     print(f"\nload average at the end: {', '.join(f'{x:.1f}' for x in os.getloadavg())}")
     return 0
 
