@@ -35,6 +35,7 @@ PROBLEMS = {
     "cloth": lambda: helpers.cloth(n=4, n_steps=20),
     "flock": lambda: helpers.shape_flock(),
     "cloth-checkpointed": lambda: helpers.cloth(n=4, n_steps=37).replace(checkpoints=6),
+    "cloth-implicit": lambda: helpers.cloth(n=4, n_steps=12, integrator="implicit_euler"),
 }
 
 
