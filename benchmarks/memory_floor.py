@@ -21,7 +21,8 @@ prints, in units of the stored trajectory T = (N+1)·n_state·8 bytes:
   pages (``mmap``-backed ``np.empty`` without huge pages, the C called through
   ctypes), so only the pages the generated code writes count. The inputs and
   outputs are allocated and written before the measured window (dφ/du itself,
-  u-sized, is not counted).
+  u-sized, is not counted), and one warm-up call (its work vector freed) pages the
+  library's code in first.
 
 * ``written / T``: the entries of the library gradient's work vector that one call
   actually writes, counted exactly (w filled with a sentinel bit pattern, one direct
@@ -129,6 +130,9 @@ def _child(job: dict) -> None:
     iw = np.zeros(max(sz_iw, 1), dtype=np.int64)
     fn = getattr(lib, name)
     fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+    warm = np.zeros(max(sz_w, 1))                       # warm-up: the library's code pages paged in
+    fn(ctypes.addressof(arg), ctypes.addressof(res), iw.ctypes.data, warm.ctypes.data, 0)
+    del warm
     gc.collect()
     Path("/proc/self/clear_refs").write_text("5")       # VmHWM := VmRSS
     before = bench._status_kb("VmRSS")

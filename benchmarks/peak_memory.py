@@ -12,7 +12,9 @@ evaluation methods (``Function.buffer`` before, the direct call now), reusing th
 
 Peak memory = VmHWM (reset through ``/proc/self/clear_refs`` just before the call) minus the
 RSS before it, in a child that loads only the library (or the JAX model), with glibc's mmap
-threshold fixed so memory freed earlier cannot hide the peak.
+threshold fixed so memory freed earlier cannot hide the peak. One warm-up call (its buffers
+freed) comes first, so the library's code pages are not counted: they are file-backed, the
+same at every horizon, and how many a first call maps varied between runs by up to 0.5 T.
 """
 
 from __future__ import annotations
@@ -91,10 +93,8 @@ def _compiled_evaluation(job: dict, u: np.ndarray):
         def evaluate():
             direct.run(direct.workspace(), [u, p], [phi, grad])   # w mapped: only written pages count
     else:
-        call = BufferedFunction(fg, direct if job["kind"] == "c-api" else None)
-
-        def evaluate():
-            f, g = call(u, p)
+        def evaluate():                              # a problem's first call: its buffer made inside
+            f, g = BufferedFunction(fg, direct if job["kind"] == "c-api" else None)(u, p)
             return float(f[0]), g
     return evaluate
 
@@ -115,6 +115,7 @@ def _child(job: dict) -> None:
 
     u = np.load(job["u"])
     evaluate = _jax_evaluation(job["name"], u) if job["kind"] == "jax" else _compiled_evaluation(job, u)
+    evaluate()           # warm-up: the library's code pages (file-backed, ~0.1–0.6 T, varying) paged in
     gc.collect()
     try:
         Path("/proc/self/clear_refs").write_text("5")  # reset VmHWM to the current RSS (Linux >= 4.0)

@@ -254,8 +254,9 @@ from ocp.codegen import native
 job = json.loads(sys.argv[1])
 fg = ca.external("objective_gradient", job["library"])
 direct = native.bind(job["library"], "objective_gradient", fg)[0] if job["direct"] else None
-call = BufferedFunction(fg, direct)
 u, p = np.load(job["u"]), np.load(job["p"])
+BufferedFunction(fg, direct)(u, p)         # warm-up (code pages in); its work vector is freed
+call = BufferedFunction(fg, direct)        # a problem's first call: the work vector made inside
 
 def kb(field):
     for line in Path("/proc/self/status").read_text().splitlines():
