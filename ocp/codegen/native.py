@@ -70,7 +70,10 @@ class Workspace:
         self.arg = (ctypes.c_void_p * max(sz_arg, 1))()
         self.res = (ctypes.c_void_p * max(sz_res, 1))()
         self.iw = np.zeros(max(sz_iw, 1), dtype=np.int64)
-        self._map = mmap.mmap(-1, 8 * max(sz_w, 1), flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+        try:
+            self._map = mmap.mmap(-1, 8 * max(sz_w, 1), flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+        except AttributeError:                   # no POSIX flags (Windows): anonymous memory all the same
+            self._map = mmap.mmap(-1, 8 * max(sz_w, 1))
         if hasattr(mmap, "MADV_NOHUGEPAGE"):
             self._map.madvise(mmap.MADV_NOHUGEPAGE)
         self.w = np.frombuffer(self._map, dtype=np.float64)
