@@ -180,6 +180,8 @@ def test_bad_inputs_raise_before_the_call(compiled):
         direct.run(ws, [u, p], [np.zeros(1), readonly])
     with pytest.raises(ValueError, match="inputs"):
         direct.run(ws, [u], good)
+    with pytest.raises(ValueError, match="workspace"):     # another function's, smaller work vector
+        direct.run(c.compile_info.native["keyframe_errors"].workspace(), [u, p], good)
     # NaN is handled as before: the methods refuse it in u; the Functions propagate it identically
     with pytest.raises(ValueError, match="NaN"):
         c.objective(np.full(c.n_controls, np.nan))

@@ -67,6 +67,7 @@ class Workspace:
     """
 
     def __init__(self, sz_arg: int, sz_res: int, sz_iw: int, sz_w: int):
+        self.sizes = (sz_arg, sz_res, sz_iw, sz_w)
         self.arg = (ctypes.c_void_p * max(sz_arg, 1))()
         self.res = (ctypes.c_void_p * max(sz_res, 1))()
         self.iw = np.zeros(max(sz_iw, 1), dtype=np.int64)
@@ -113,8 +114,11 @@ class NativeFunction:
 
     def run(self, ws: Workspace, ins, outs) -> None:
         """Evaluate on ``ins`` into ``outs`` (lists of C-contiguous float64 arrays of ``nnz_in`` /
-        ``nnz_out`` entries), using ``ws``. Raises ValueError on a wrong argument (before any
-        call), RuntimeError if the generated code returns a non-zero status."""
+        ``nnz_out`` entries), using ``ws`` (one of this function's :meth:`workspace`). Raises
+        TypeError / ValueError on a wrong argument (before any call), RuntimeError if the
+        generated code returns a non-zero status."""
+        if not isinstance(ws, Workspace) or ws.sizes != (self.sz_arg, self.sz_res, self.sz_iw, self.sz_w):
+            raise ValueError(f"the workspace was not made for {self.name}: use its workspace()")
         if len(ins) != len(self.nnz_in) or len(outs) != len(self.nnz_out):
             raise ValueError(f"{self.name} takes {len(self.nnz_in)} inputs and {len(self.nnz_out)} outputs, "
                              f"got {len(ins)} and {len(outs)}")
