@@ -63,7 +63,11 @@ class ParameterLayout:
 
     @property
     def smoothness(self) -> int:
-        """Index of β, the weight of the control forces' change between steps."""
+        """Index of β, the weight of the control forces' change between steps.
+
+        Read only by graphs of problems built with ``smoothness`` > 0; a graph built at
+        β = 0 has no such term (and a smaller work vector), whatever p holds here.
+        """
         return self.n_state + 1
 
     @property
@@ -206,8 +210,13 @@ def objective_of_states(problem, Q_all, u, p, forces=None):
     variables, the adjoint reference a symbol: the same φ in all three. The
     smoothness term reads the control forces C_n u only (not the model's
     exogenous forces e_n), so it needs no state and checkpointing is unaffected.
+    It is in the graph only if ``problem.smoothness`` > 0: every β > 0 gives the
+    same graph (β is read from p), and β = 0 a leaner one without the term.
     """
     model = problem.model
     effort = problem.controls.effort(u, problem.n_steps, model.n_particles, model.dim)
-    roughness = control_roughness(control_forces(problem, u) if forces is None else forces)
+    if problem.smoothness > 0:
+        roughness = control_roughness(control_forces(problem, u) if forces is None else forces)
+    else:       # β = 0: no term, so its three u-sized work-vector slots (1.5 T) are not in the graph
+        roughness = 0.0
     return objective(Q_all, effort, p, problem.layout, problem.keyframes, model, roughness)

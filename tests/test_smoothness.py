@@ -69,12 +69,14 @@ def test_one_step_has_nothing_to_smooth_and_numpy_helper():
 
 
 def test_beta_is_a_parameter_of_p():
-    """The same Functions evaluate any β: only p changes (compiled Functions need no rebuild)."""
-    problem = helpers.free_particles(smoothness=0.0)
+    """Every β > 0 is evaluated by the same Functions: only p changes (compiled Functions need no
+    rebuild). β = 0 builds a graph without the term (test_zero_smoothness_leaves_the_term_out_of_the_graph)."""
+    problem = helpers.free_particles(smoothness=1.0)
     other = problem.replace(smoothness=2.5)
     L = problem.layout
     assert L == other.layout and L.size == problem.parameters.size
-    assert problem.parameters[L.smoothness] == 0.0 and other.parameters[L.smoothness] == 2.5
+    assert problem.parameters[L.smoothness] == 1.0 and other.parameters[L.smoothness] == 2.5
+    assert problem.replace(smoothness=0.0).parameters[L.smoothness] == 0.0
     assert problem.parameters[L.alpha] == problem.alpha
     np.testing.assert_array_equal(problem.parameters[L.weights], [kf.weight for kf in problem.keyframes])
     u = _random_u(problem)
@@ -157,12 +159,30 @@ def test_compiled_c_equals_the_interpreter(tmp_path, monkeypatch):
     u = _random_u(problem)
     assert compiled.objective(u) == pytest.approx(problem.objective(u), rel=1e-13)
     np.testing.assert_allclose(compiled.gradient(u), problem.gradient(u), rtol=1e-12, atol=1e-13)
-    # another β is the same source: a cache hit, no new compile
+    # another β > 0 is the same source: a cache hit, no new compile
     again = problem.replace(smoothness=7.0)
     assert codegen.generate_source(again) == codegen.generate_source(problem)
     hit = again.compile()
     assert hit.compile_info.cache_hit
     assert hit.objective(u) == pytest.approx(again.objective(u), rel=1e-13)
+
+
+def test_zero_smoothness_leaves_the_term_out_of_the_graph():
+    """β = 0 builds no roughness term: another source, a smaller work vector, the same φ and ∇φ as
+    the graph with the term evaluated at β = 0."""
+    rough = helpers.cloth().replace(smoothness=BETA)
+    plain = rough.replace(smoothness=0.0)
+    assert codegen.generate_source(plain) != codegen.generate_source(rough)
+    g_rough, g_plain = rough.graph.objective_gradient, plain.graph.objective_gradient
+    assert g_plain.sz_w() < g_rough.sz_w()
+    u = _random_u(plain)
+    p0 = rough.parameters.copy()
+    p0[rough.layout.smoothness] = 0.0
+    np.testing.assert_array_equal(p0, plain.parameters)
+    f_r, df_r = (np.asarray(a).ravel() for a in g_rough(u.ravel(), p0))
+    f_p, df_p = (np.asarray(a).ravel() for a in g_plain(u.ravel(), p0))
+    assert f_p[0] == pytest.approx(f_r[0], rel=1e-14)
+    np.testing.assert_allclose(df_p, df_r, rtol=1e-13, atol=1e-15 * np.max(np.abs(df_r)))
 
 
 # ---------------------------------------------------------------------------- validation
