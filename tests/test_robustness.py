@@ -454,11 +454,12 @@ def test_generated_code_too_large_to_compile_falls_back_and_large_code_warns(mon
 
 
 # ---------------------------------------------------------------------------- IPOPT's set-up
-def _slow_build_problem():
+def _slow_build_problem(n_steps=80):
     flock = models.Flock(10, seed=1)
     x0, v0 = flock.initial_state()
-    return ocp.KeyframeProblem(flock, x0, v0, 80, 0.1, [ocp.CenterOfMassKeyframe(80, [2.0, 1.0]),
-                                                        ocp.ShapeKeyframe(40, [[0, 0], [1, 0], [1, 1], [0, 1]])])
+    return ocp.KeyframeProblem(flock, x0, v0, n_steps, 0.1,
+                               [ocp.CenterOfMassKeyframe(n_steps, [2.0, 1.0]),
+                                ocp.ShapeKeyframe(n_steps // 2, [[0, 0], [1, 0], [1, 1], [0, 1]])])
 
 
 def test_the_multiple_shooting_build_honours_the_time_limit():
@@ -475,7 +476,9 @@ def test_the_multiple_shooting_build_honours_ctrl_c():
     timer = threading.Timer(0.3, lambda: os.kill(os.getpid(), signal.SIGINT))
     timer.start()
     try:
-        sol = ocp.solve(_slow_build_problem(), ocp.Ipopt(transcription="multiple_shooting", codegen=False))
+        # 160 steps: the build takes ~0.9 s on an idle machine, well past the 0.3 s SIGINT
+        # (at 80 steps it took 0.5 s and, on a fast run, IPOPT had started iterating)
+        sol = ocp.solve(_slow_build_problem(160), ocp.Ipopt(transcription="multiple_shooting", codegen=False))
     finally:
         timer.cancel()
     assert sol.status is ocp.Status.INTERRUPTED and sol.iterations == 0
