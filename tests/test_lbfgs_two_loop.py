@@ -150,10 +150,14 @@ class FakeTracker:
     def __init__(self, fun):
         self.fun, self.n_evaluations, self.history, self.points = fun, 0, [], []
 
-    def evaluate(self, u):
+    def evaluate(self, u, out=None, check=None):
         self.n_evaluations += 1
         f, g = self.fun(np.array(u))
-        return f, g, bool(np.isfinite(f) and np.all(np.isfinite(g)))
+        if out is not None:
+            out[:] = g
+            g = out
+        finite = bool(np.isfinite(f)) and (bool(np.all(np.isfinite(g))) if check is None else check(g))
+        return f, g, finite
 
     def record(self, f, g=None, u=None, grad_norm=None):
         self.history.append(f)

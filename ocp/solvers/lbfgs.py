@@ -41,6 +41,7 @@ from .. import _checks
 from ..solution import Solution, Status
 from .base import AbstractSolver, renamed_field, stopping_status
 from .lbfgs_memory import Memory, workspace
+from .lbfgs_passes import GradientPool
 from .line_search import MAX_LINE_SEARCH, LineSearch
 from .tracking import Tracker
 
@@ -248,10 +249,14 @@ def minimise_lean(tracker, u0: np.ndarray, f0: float, g0: np.ndarray, *, history
     x[:] = u0
     x_next = workspace(n)                         # trial buffer; becomes x_{k+1} on acceptance
     d = workspace(n)
+    gradients = GradientPool(n, workspace)        # the evaluations' gradients: reused, never allocated per iteration
     f, g = float(f0), g0
     iterations = 0
     stats = {} if stats is None else stats
     stats.update(n_skipped_updates=0, n_restarts=0)
+
+    def in_use():                                 # the tracker's best gradient must survive the reuse
+        return (getattr(tracker, "best_gradient", None),)
 
     if _max_abs(g) <= gtol:
         return Status.CONVERGED, _GTOL_MESSAGE, 0
@@ -261,11 +266,14 @@ def minimise_lean(tracker, u0: np.ndarray, f0: float, g0: np.ndarray, *, history
         budget = min(MAX_LINE_SEARCH, max_evaluations - tracker.n_evaluations)
         if budget <= 0:
             return Status.MAX_ITERATIONS, _MAX_EVALUATIONS_MESSAGE, iterations
-        slope0 = _descent_direction(memory, g, d, stats)
         # the very first step, along −g, has unit length (as L-BFGS-B's); a step along
-        # −H g (H⁰ = γ I once a pair has been seen, even after the pairs were dropped) has t = 1
+        # −H g (H⁰ = γ I once a pair has been seen, even after the pairs were dropped) has
+        # t = 1, and then the direction's second pass also writes the first trial x + d
+        slope0, trial_step = _descent_direction(memory, g, d, x, x_next, stats)
         t1 = 1.0 if memory.gamma is not None else 1.0 / math.sqrt(-slope0)
-        search = LineSearch(tracker.evaluate, x, d, f, slope0, budget, x_next)
+        search = LineSearch(tracker.evaluate, x, d, f, slope0, budget, x_next, trial_step=trial_step,
+                            g0=g, gradients=gradients, in_use=in_use,
+                            probe=lambda g_new, t, g=g: memory.probe(g_new, g, d, t))
         step, f_new, g_new, kind = search.search(t1)
         if kind == "roundoff":
             return Status.CONVERGED, _ROUNDOFF_MESSAGE, iterations
@@ -275,12 +283,12 @@ def minimise_lean(tracker, u0: np.ndarray, f0: float, g0: np.ndarray, *, history
                 continue                              # retry along −γ g with no pairs
             return (*end, iterations)
         x_new = search.point(step)                    # x_next holds x + t d
-        if not memory.push(step, d, g_new, g):
+        if not memory.push(step, d, g_new, g):        # the pair of the trial's pass, or made now
             stats["n_skipped_updates"] += 1
         x, x_next = x_new, x                          # swap buffers: no copy
         f_old, f, g = f, f_new, g_new
         iterations += 1
-        grad_norm = _max_abs(g)
+        grad_norm = memory.gradient_norm              # ‖g‖∞, from the same pass
         tracker.record(f, g, x, grad_norm=grad_norm)
         if grad_norm <= gtol:
             return Status.CONVERGED, _GTOL_MESSAGE, iterations
@@ -293,18 +301,23 @@ def _max_abs(g: np.ndarray) -> float:
     return abs(float(g[_idamax(g)])) if g.size else 0.0
 
 
-def _descent_direction(memory: Memory, g: np.ndarray, d: np.ndarray, stats: dict) -> float:
-    """d = −H g, or −g after dropping the pairs if that is no descent direction; returns gᵀd < 0."""
-    memory.direction(g, out=d)
-    slope0 = _ddot(g, d)
+def _descent_direction(memory: Memory, g: np.ndarray, d: np.ndarray, x: np.ndarray, trial: np.ndarray,
+                       stats: dict) -> tuple[float, float | None]:
+    """d = −H g, or −g after dropping the pairs if that is no descent direction.
+
+    Returns (gᵀd < 0, the step whose point x + t d the trial buffer holds, or None):
+    with H⁰ = γ I known the first trial is t = 1, written by the direction's own pass.
+    """
+    t1 = 1.0 if memory.gamma is not None else None
+    slope0 = memory.direction(g, d, x, trial, t1) if t1 is not None else memory.direction(g, d)
     if not (slope0 < 0.0) or not math.isfinite(slope0):
         # not a descent direction (round-off in a badly conditioned memory): steepest descent
         memory.clear()
         memory.gamma = None
         stats["n_restarts"] += 1
         np.negative(g, out=d)
-        slope0 = _ddot(g, d)
-    return slope0
+        return _ddot(g, d), None
+    return slope0, t1
 
 
 def _after_failed_search(tracker, memory: Memory, search: LineSearch, max_evaluations: int,

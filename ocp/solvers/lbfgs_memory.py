@@ -27,6 +27,8 @@ import math
 import numpy as np
 from scipy.linalg import blas, solve_triangular
 
+from .lbfgs_passes import blocks, direction_pass, pair_pass
+
 # numpy's private switch _set_madvise_hugepage(bool) -> previous bool, used by workspace() alone.
 # It is private numpy API (numpy._core.multiarray; numpy.core before numpy 2) and may move in a
 # numpy release: tests/test_lbfgs_two_loop.py checks that it is still found.
@@ -42,7 +44,7 @@ __all__ = ["CURVATURE_EPS", "Memory", "workspace"]
 
 CURVATURE_EPS = float(np.finfo(float).eps)   # skip a pair when sᵀy <= ε ‖s‖ ‖y‖
 
-_ddot, _daxpy, _dscal, _dgemv = blas.ddot, blas.daxpy, blas.dscal, blas.dgemv
+_ddot, _daxpy, _dscal = blas.ddot, blas.daxpy, blas.dscal
 
 
 def workspace(*shape) -> np.ndarray:
@@ -109,6 +111,9 @@ class Memory:
         self.pending = None             # slot of a new pair whose SY / YY column is still to fill
         self.Zg_prev = None             # Zᵀg of the previous iteration (used slots)
         self.coef = np.zeros(2 * self.slots)
+        self.parts = blocks(n)          # the blocks of the fused passes
+        self._probed = None             # what probe() computed: (t, g_new, g, d, sᵀy, yᵀy, sᵀs, ‖g_new‖∞)
+        self.gradient_norm = None       # ‖g_new‖∞ of the last pair pushed (or refused)
 
     @property
     def count(self) -> int:
@@ -118,14 +123,38 @@ class Memory:
         """Drop the pairs (γ is kept)."""
         self.order, self.pending = [], None
 
-    def push(self, step, d, g_new, g) -> bool:
-        """Store s = t d (t = ``step``), y = g_new − g unless sᵀy <= ε‖s‖‖y‖; True if stored."""
+    def probe(self, g_new, g, d, step) -> float:
+        """The candidate pair of a trial x + t d (t = ``step``), written into the spare slot: g_newᵀd.
+
+        One pass (:func:`ocp.solvers.lbfgs_passes.pair_pass`) gives the line search its
+        slope and :meth:`push` the pair, sᵀy, yᵀy, sᵀs and ‖g_new‖∞, so that accepting the
+        trial costs no further pass. A non-finite slope (g_new not finite) zeroes the slot's
+        rows again: every used row must stay finite for :meth:`direction`.
+        """
         r = self.spare
-        s, y = self.S[r], self.Y[r]
-        np.multiply(d, step, out=s)
-        np.subtract(g_new, g, out=y)
+        slope, sy, yy, ss, gmax = pair_pass(self.parts, g_new, g, d, step, self.S[r], self.Y[r])
+        if math.isfinite(slope):
+            self._probed = (step, g_new, g, d, sy, yy, ss, gmax)
+        else:
+            self.S[r].fill(0.0)
+            self.Y[r].fill(0.0)
+            self._probed = None
+        return slope
+
+    def push(self, step, d, g_new, g) -> bool:
+        """Store s = t d (t = ``step``), y = g_new − g unless sᵀy <= ε‖s‖‖y‖; True if stored.
+
+        Uses the pair :meth:`probe` wrote if it was made from these arguments, else makes
+        it now. Afterwards :attr:`gradient_norm` is ‖g_new‖∞ (g_new finite).
+        """
+        p = self._probed
+        if p is None or p[0] != step or p[1] is not g_new or p[2] is not g or p[3] is not d:
+            self.probe(g_new, g, d, step)
+            p = self._probed
+        self._probed = None
+        r = self.spare
         self.used = max(self.used, r + 1)
-        sy, yy, ss = _ddot(s, y), _ddot(y, y), _ddot(s, s)
+        sy, yy, ss, self.gradient_norm = p[4:]
         if not (sy > CURVATURE_EPS * math.sqrt(ss * yy)) or not math.isfinite(sy):
             return False
         self.SY[r, r], self.YY[r, r] = sy, yy
@@ -138,8 +167,14 @@ class Memory:
             self.spare = min(set(range(self.slots)) - set(self.order))
         return True
 
-    def direction(self, g: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """out = −H g by the compact representation, in place (two passes over Z)."""
+    def direction(self, g: np.ndarray, out: np.ndarray, x: np.ndarray | None = None,
+                  trial: np.ndarray | None = None, step: float = 1.0) -> float:
+        """out = −H g by the compact representation, in place (two passes over Z); returns gᵀout.
+
+        x, trial : (n,) if given, the second pass also writes the line search's first
+        trial point trial = x + t out (t = ``step``), so that it costs no pass of its own
+        (:func:`ocp.solvers.lbfgs_passes.direction_pass`).
+        """
         Zu = self.Z[:2 * self.used]
         Zg = Zu @ g                                   # s_iᵀg, y_iᵀg of every used slot, interleaved
         if self.pending is not None and self.Zg_prev is not None:
@@ -149,9 +184,8 @@ class Memory:
                 self.YY[i, r] = self.YY[r, i] = Zg[2 * i + 1] - self.Zg_prev[2 * i + 1]
         self.pending, self.Zg_prev = None, Zg
         gamma = 1.0 if self.gamma is None else self.gamma
-        np.multiply(g, -gamma, out=out)               # d = −H⁰ g …
-        if not self.order:
-            return out
+        if not self.order:                            # d = −H⁰ g
+            return direction_pass(self.parts, Zu, None, g, gamma, out, x, trial, step)
         idx = np.array(self.order)
         R = np.triu(self.SY[np.ix_(idx, idx)])
         a, b = Zg[2 * idx], Zg[2 * idx + 1]
@@ -161,8 +195,7 @@ class Memory:
         coef = self.coef[:2 * self.used]
         coef[:] = 0.0
         coef[2 * idx], coef[2 * idx + 1] = -u, gamma * w
-        _dgemv(1.0, Zu.T, coef, beta=1.0, y=out, overwrite_y=1)      # … − S u + γ Y w
-        return out
+        return direction_pass(self.parts, Zu, coef, g, gamma, out, x, trial, step)   # −γ g − S u + γ Y w
 
     def two_loop(self, g: np.ndarray, out: np.ndarray) -> np.ndarray:
         """out = −H g by the two-loop recursion (N&W Alg. 7.4), in place."""

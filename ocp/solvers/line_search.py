@@ -68,24 +68,37 @@ def _cubic_min(a, fa, da, b, fb, db):
 class LineSearch:
     """line(t) = φ(x + t d) along a descent direction d from x.
 
-    evaluate : ``evaluate(u) -> (φ, ∇φ, finite)``, one evaluation.
+    evaluate : ``evaluate(u, out=None, check=None) -> (φ, ∇φ, finite)``, one evaluation
+        (:meth:`ocp.solvers.tracking.Tracker.evaluate`): ∇φ written into ``out`` if given,
+        ``check(∇φ) -> bool`` its finite test if given.
     x, d : (n,) the start and the direction; f0 = φ(x), slope0 = ∇φ(x)ᵀd < 0.
     budget : evaluations this search may make.
     trial : (n,) preallocated buffer for x + t d.
+    trial_step : the t whose point ``trial`` already holds (the direction's pass wrote it), or None.
+    g0 : (n,) ∇φ(x), kept out of ``gradients``' reuse.
+    gradients : a :class:`ocp.solvers.lbfgs_passes.GradientPool` that gives each
+        evaluation its output buffer (none of g0, the best and the lowest trial's
+        gradients, nor any array ``in_use()`` returns), or None for fresh arrays.
+    probe : ``probe(∇φ, t) -> line'(t)``, the slope by a pass that also does the
+        caller's work on the trial (:meth:`ocp.solvers.lbfgs_memory.Memory.probe`); it is
+        also the gradient's finite test (a NaN/inf entry makes the slope non-finite).
+        None: the slope by one ``ddot``.
 
-    Keeps the trial point in that one buffer; each evaluation returns a fresh
-    gradient array, which is kept by reference (no copy).
+    Keeps the trial point in that one buffer; each evaluation's gradient is kept by
+    reference (no copy).
     """
 
-    def __init__(self, evaluate: Callable, x, d, f0, slope0, budget, trial):
+    def __init__(self, evaluate: Callable, x, d, f0, slope0, budget, trial, *, trial_step=None, g0=None,
+                 gradients=None, probe: Callable | None = None, in_use: Callable = tuple):
         self.evaluate, self.x, self.d = evaluate, x, d
         self.f0, self.slope0 = f0, slope0
         self.budget = budget            # evaluations this line search may still make
         self.trial = trial              # preallocated buffer for x + t d
         self.evaluations = 0
         self.nonfinite = 0
-        self.trial_step = None          # the t whose point is in self.trial
+        self.trial_step = trial_step    # the t whose point is in self.trial
         self.lowest = None              # the finite Trial with the lowest φ <= φ(0), if any
+        self.g0, self.gradients, self.probe, self.in_use = g0, gradients, probe, in_use
 
     def point(self, t):
         """x + t d, in the trial buffer."""
@@ -95,14 +108,26 @@ class LineSearch:
             self.trial_step = t
         return self.trial
 
-    def line(self, t):
-        """(f, line'(t) = gᵀd, g, finite) at x + t d."""
-        f, g, finite = self.evaluate(self.point(t))
+    def line(self, t, best: Trial | None = None):
+        """(f, line'(t) = gᵀd, g, finite) at x + t d; ``best``: the search's best trial (its g is kept)."""
+        out = None
+        if self.gradients is not None:
+            out = self.gradients.take(self.g0, None if best is None else best.g,
+                                      None if self.lowest is None else self.lowest.g, *self.in_use())
+        slope = math.nan
+
+        def check(g):
+            nonlocal slope
+            slope = self.probe(g, t)
+            return math.isfinite(slope)
+
+        f, g, finite = self.evaluate(self.point(t), out=out, check=None if self.probe is None else check)
         self.evaluations += 1
         if not finite:
             self.nonfinite += 1
             return math.inf, math.nan, None, False
-        slope = _ddot(g, self.d)
+        if self.probe is None:
+            slope = _ddot(g, self.d)
         if f <= self.f0 and (self.lowest is None or f < self.lowest.f):
             self.lowest = Trial(t, f, slope, g)
         return f, slope, g, True
@@ -133,7 +158,7 @@ class LineSearch:
         t, t_max = t1, MAX_STEP * t1
         first = True
         while self.evaluations < self.budget:
-            f, slope, g, finite = self.line(t)
+            f, slope, g, finite = self.line(t, best)
             cur = Trial(t, f, slope, g)
             if first and finite and self.at_roundoff(t, f):
                 return None, self.f0, None, "roundoff"
@@ -169,7 +194,7 @@ class LineSearch:
                 break                                  # the interval collapsed to round-off
             t = self._zoom_trial(lo, hi, width, widths[1])
             widths = [width, widths[0]]
-            f, slope, g, finite = self.line(t)
+            f, slope, g, finite = self.line(t, best)
             cur = Trial(t, f, slope, g)
             if not finite or not self.armijo(t, f) or f >= lo.f:
                 hi = cur

@@ -77,6 +77,7 @@ class Tracker:
         self.keep_last_u = keep_last_u
         self._best_buffer = None        # (n_controls,) preallocated home of best_u (keep_last_u False)
         self._best_evaluated = None     # the best_u that evaluate() set (a solver may set its own)
+        self._f_out = np.empty(1)       # φ's output buffer when evaluate() is given ``out``
         self.time_limit = time_limit
         self.callbacks = ([ProgressPrinter(solver_name)] if verbose else []) + \
             ([callback] if callback is not None else [])
@@ -99,20 +100,23 @@ class Tracker:
         """φ(u), not counted or timed (for reporting, not for the optimiser)."""
         return float(self._objective(u, self.parameters)[0][0])
 
-    def evaluate(self, u):
+    def evaluate(self, u, out=None, check=None):
         """(φ(u), dφ/du, finite): one counted, timed evaluation through the buffered Function.
 
-        u is read in place (zero-copy); dφ/du is written straight into the fresh array
-        returned. With ``keep_last_u`` u is copied once, for ``last`` and ``best_u``
-        alike; without, only a new best is copied (into one reused buffer) and a
-        non-finite trial (for ``last``).
+        u is read in place (zero-copy); dφ/du is written straight into ``out`` ((n_controls,)
+        float64, contiguous) if given, else into a fresh array. ``check(dφ/du) -> bool``, if
+        given, replaces the finite test of the gradient (a solver whose own pass over it
+        proves it: :meth:`ocp.solvers.lbfgs_memory.Memory.probe`); it is called only when φ
+        is finite. With ``keep_last_u`` u is copied once, for ``last`` and ``best_u`` alike;
+        without, only a new best is copied (into one reused buffer) and a non-finite trial
+        (for ``last``).
         """
         t = time.perf_counter()
-        f, g = self._objective_gradient(u, self.parameters)
-        f = float(f[0])
+        f, g = self._objective_gradient(u, self.parameters, out=None if out is None else (self._f_out, out))
+        f, g = float(f[0]), g if out is None else out      # ``out`` itself, not a view of it
         self.time_evaluation += time.perf_counter() - t
         self.n_evaluations += 1
-        finite = math.isfinite(f) and all_finite(g)
+        finite = math.isfinite(f) and (all_finite(g) if check is None else bool(check(g)))
         best = finite and f < self.best_objective
         if self.keep_last_u or not finite:
             u = np.array(u, float)
