@@ -150,7 +150,7 @@ class FakeTracker:
     def __init__(self, fun):
         self.fun, self.n_evaluations, self.history, self.points = fun, 0, [], []
 
-    def evaluate(self, u, out=None, check=None):
+    def evaluate(self, u, out=None, check=None, borrowed=False):
         self.n_evaluations += 1
         f, g = self.fun(np.array(u))
         if out is not None:
@@ -158,6 +158,9 @@ class FakeTracker:
             g = out
         finite = bool(np.isfinite(f)) and (bool(np.all(np.isfinite(g))) if check is None else check(g))
         return f, g, finite
+
+    def release(self, u):
+        pass                                             # keeps no reference to an evaluated u
 
     def record(self, f, g=None, u=None, grad_norm=None):
         self.history.append(f)

@@ -269,10 +269,10 @@ def minimise_lean(tracker, u0: np.ndarray, f0: float, g0: np.ndarray, *, history
         # the very first step, along −g, has unit length (as L-BFGS-B's); a step along
         # −H g (H⁰ = γ I once a pair has been seen, even after the pairs were dropped) has
         # t = 1, and then the direction's second pass also writes the first trial x + d
-        slope0, trial_step = _descent_direction(memory, g, d, x, x_next, stats)
+        slope0, trial_step = _descent_direction(memory, g, d, x, x_next, stats, tracker.release)
         t1 = 1.0 if memory.gamma is not None else 1.0 / math.sqrt(-slope0)
         search = LineSearch(tracker.evaluate, x, d, f, slope0, budget, x_next, trial_step=trial_step,
-                            g0=g, gradients=gradients, in_use=in_use,
+                            g0=g, gradients=gradients, in_use=in_use, release=tracker.release,
                             probe=lambda g_new, t, g=g: memory.probe(g_new, g, d, t))
         step, f_new, g_new, kind = search.search(t1)
         if kind == "roundoff":
@@ -302,14 +302,19 @@ def _max_abs(g: np.ndarray) -> float:
 
 
 def _descent_direction(memory: Memory, g: np.ndarray, d: np.ndarray, x: np.ndarray, trial: np.ndarray,
-                       stats: dict) -> tuple[float, float | None]:
+                       stats: dict, release) -> tuple[float, float | None]:
     """d = −H g, or −g after dropping the pairs if that is no descent direction.
 
     Returns (gᵀd < 0, the step whose point x + t d the trial buffer holds, or None):
-    with H⁰ = γ I known the first trial is t = 1, written by the direction's own pass.
+    with H⁰ = γ I known the first trial is t = 1, written by the direction's own pass
+    (after ``release(trial)``: the tracker's best point may be kept there).
     """
     t1 = 1.0 if memory.gamma is not None else None
-    slope0 = memory.direction(g, d, x, trial, t1) if t1 is not None else memory.direction(g, d)
+    if t1 is not None:
+        release(trial)                            # the tracker may keep its best point there
+        slope0 = memory.direction(g, d, x, trial, t1)
+    else:
+        slope0 = memory.direction(g, d)
     if not (slope0 < 0.0) or not math.isfinite(slope0):
         # not a descent direction (round-off in a badly conditioned memory): steepest descent
         memory.clear()

@@ -79,6 +79,9 @@ class LineSearch:
     gradients : a :class:`ocp.solvers.lbfgs_passes.GradientPool` that gives each
         evaluation its output buffer (none of g0, the best and the lowest trial's
         gradients, nor any array ``in_use()`` returns), or None for fresh arrays.
+    release : ``release(trial)``, called before the trial buffer is overwritten; given, the
+        evaluations lend the buffer (``borrowed=True``: the tracker keeps a best point by
+        reference until it is released, instead of copying it). None: no lending.
     probe : ``probe(∇φ, t) -> line'(t)``, the slope by a pass that also does the
         caller's work on the trial (:meth:`ocp.solvers.lbfgs_memory.Memory.probe`); it is
         also the gradient's finite test (a NaN/inf entry makes the slope non-finite).
@@ -89,7 +92,8 @@ class LineSearch:
     """
 
     def __init__(self, evaluate: Callable, x, d, f0, slope0, budget, trial, *, trial_step=None, g0=None,
-                 gradients=None, probe: Callable | None = None, in_use: Callable = tuple):
+                 gradients=None, probe: Callable | None = None, in_use: Callable = tuple,
+                 release: Callable | None = None):
         self.evaluate, self.x, self.d = evaluate, x, d
         self.f0, self.slope0 = f0, slope0
         self.budget = budget            # evaluations this line search may still make
@@ -99,10 +103,14 @@ class LineSearch:
         self.trial_step = trial_step    # the t whose point is in self.trial
         self.lowest = None              # the finite Trial with the lowest φ <= φ(0), if any
         self.g0, self.gradients, self.probe, self.in_use = g0, gradients, probe, in_use
+        self.release = release          # release(trial) before the trial buffer is overwritten; then the
+                                        # evaluations lend it (borrowed=True) instead of having it copied
 
     def point(self, t):
         """x + t d, in the trial buffer."""
         if self.trial_step != t:
+            if self.release is not None:
+                self.release(self.trial)
             np.copyto(self.trial, self.x)
             _daxpy(self.d, self.trial, a=t)           # x + t d
             self.trial_step = t
@@ -121,7 +129,8 @@ class LineSearch:
             slope = self.probe(g, t)
             return math.isfinite(slope)
 
-        f, g, finite = self.evaluate(self.point(t), out=out, check=None if self.probe is None else check)
+        kwargs = {} if self.release is None else {"borrowed": True}
+        f, g, finite = self.evaluate(self.point(t), out=out, check=None if self.probe is None else check, **kwargs)
         self.evaluations += 1
         if not finite:
             self.nonfinite += 1

@@ -59,7 +59,8 @@ class Tracker:
     ----------
     time_evaluation, n_evaluations : wall time [s] in, and number of, :meth:`evaluate` calls.
     best_objective, best_u, best_gradient : the finite evaluation with the lowest φ
-        (best_u (n_controls,); without ``keep_last_u`` one buffer, overwritten by the next best).
+        (best_u (n_controls,); without ``keep_last_u`` one buffer, overwritten by the next best,
+        or the solver's own array while it is lent: ``evaluate(..., borrowed=True)``, :meth:`release`).
     last : the latest :class:`Evaluation` (its ``u`` None for a finite one without ``keep_last_u``).
     history, history_time : φ and elapsed time [s] of every record.
     n_nonfinite : evaluations that returned NaN or inf.
@@ -100,7 +101,7 @@ class Tracker:
         """φ(u), not counted or timed (for reporting, not for the optimiser)."""
         return float(self._objective(u, self.parameters)[0][0])
 
-    def evaluate(self, u, out=None, check=None):
+    def evaluate(self, u, out=None, check=None, borrowed=False):
         """(φ(u), dφ/du, finite): one counted, timed evaluation through the buffered Function.
 
         u is read in place (zero-copy); dφ/du is written straight into ``out`` ((n_controls,)
@@ -109,7 +110,8 @@ class Tracker:
         proves it: :meth:`ocp.solvers.lbfgs_memory.Memory.probe`); it is called only when φ
         is finite. With ``keep_last_u`` u is copied once, for ``last`` and ``best_u`` alike;
         without, only a new best is copied (into one reused buffer) and a non-finite trial
-        (for ``last``).
+        (for ``last``). ``borrowed``: the caller keeps u unchanged until it calls
+        :meth:`release` on it, so a new best is kept by reference, not copied.
         """
         t = time.perf_counter()
         f, g = self._objective_gradient(u, self.parameters, out=None if out is None else (self._f_out, out))
@@ -125,7 +127,7 @@ class Tracker:
             self.last = Evaluation(u, f, g)
         else:
             if best:
-                self.best_u = self._keep_best(u)
+                self.best_u = u if borrowed else self._keep_best(u)
             self.last = Evaluation(None, f, g)
         if best:
             self.best_objective, self.best_gradient = f, g
@@ -133,6 +135,14 @@ class Tracker:
         if not finite:
             self.n_nonfinite += 1
         return f, g, finite
+
+    def release(self, u) -> None:
+        """The caller is about to overwrite ``u``, evaluated with ``borrowed=True``: if the best
+        iterate is kept there, copy it into the tracker's own buffer first."""
+        if self.best_u is u:
+            self.best_u = self._keep_best(u)
+            if self._best_evaluated is u:
+                self._best_evaluated = self.best_u
 
     def _keep_best(self, u) -> np.ndarray:
         """u copied into the reused best-iterate buffer (allocated at the first best)."""
