@@ -66,7 +66,8 @@ def one_solve(compiled, method: str, iterations: int, history: int) -> dict:
             "per_eval": st["time_evaluation"] / max(sol.n_evaluations, 1)}
 
 
-def measure(name: str, iterations: int, repeats: int, history: int, methods=METHODS) -> dict:
+def measure(name: str, iterations: int, repeats: int, history: int, methods=METHODS,
+            passes: bool = False) -> dict:
     problem, _, spec = bench.build(name)
     compiled = problem.compile()
     ocp.solve(compiled, ocp.LBFGS(max_iter=1, codegen=True))        # warm-up (loads the library)
@@ -82,6 +83,9 @@ def measure(name: str, iterations: int, repeats: int, history: int, methods=METH
         out[m] = {k: (float(np.median([r[k] for r in rs])) if isinstance(rs[0][k], float) else rs[0][k])
                   for k in rs[0]}
     out["floor"] = direction_floor(compiled, history, max(5 * repeats, 9))
+    if passes:
+        out["passes"] = pass_profile(compiled, history, max(10 * repeats, 20))
+        print(pass_table(name, spec["n_controls"], out["passes"]), flush=True)
     return out
 
 
@@ -138,6 +142,75 @@ def direction_floor(compiled, history: int, repeats: int) -> dict:
             "bytes": moved, "bandwidth": bandwidth, "bandwidth_floor": moved / bandwidth}
 
 
+def pass_profile(compiled, history: int, repeats: int) -> dict:
+    """CPU time of every n-vector pass of one lean iteration (first trial accepted, full memory),
+    the separate operations of the unfused loop against the fused passes, each iteration after
+    an evaluation (which leaves the caches as a solve does), the two orders alternating.
+
+    Returns {pass name: median seconds}; names starting "old:" are the unfused loop's
+    operations, "new:" the fused ones.
+    """
+    from scipy.linalg import blas
+
+    from ocp._buffers import all_finite
+    from ocp.solvers.lbfgs_memory import Memory, workspace
+    from ocp.solvers.lbfgs_passes import direction_pass, pair_pass
+
+    rng = np.random.default_rng(0)
+    u = bench.controls(compiled)
+    n = u.size
+    call = compiled._call("objective_gradient")
+    memory = Memory(history, n)
+    diag = rng.uniform(1.0, 10.0, size=n)
+    g = np.array(call(u, compiled.parameters)[1])
+    d, x, trial, best, g_new = (workspace(n) for _ in range(5))
+    x[:] = u
+    for _ in range(history + 1):
+        memory.direction(g, out=d)
+        s = rng.normal(size=n)
+        memory.push(1.0, s, g + diag * s, g)
+    Zu = memory.Z[:2 * memory.used]
+    coef = 1e-3 * rng.normal(size=2 * memory.used)
+    r = memory.spare
+    S, Y = memory.S[r], memory.Y[r]
+    ddot, daxpy, idamax = blas.ddot, blas.daxpy, blas.idamax
+    old = {"old: finite test of g₊ (sum)": lambda: all_finite(g_new),
+           "old: copy of the best u": lambda: np.copyto(best, trial),
+           "old: slope g₊ᵀd": lambda: ddot(g_new, d),
+           "old: s = t d": lambda: np.multiply(d, 0.5, out=S),
+           "old: y = g₊ − g": lambda: np.subtract(g_new, g, out=Y),
+           "old: sᵀy, yᵀy, sᵀs": lambda: (ddot(S, Y), ddot(Y, Y), ddot(S, S)),
+           "old: ‖g₊‖∞": lambda: idamax(g_new),
+           "direction pass 1: Zᵀg": lambda: Zu @ g,
+           "old: d = −γ g": lambda: np.multiply(g, -0.5, out=d),
+           "old: pass 2, d += Zᵀc (dgemv)": lambda: blas.dgemv(1.0, Zu.T, coef, beta=1.0, y=d, overwrite_y=1),
+           "old: slope gᵀd": lambda: ddot(g, d),
+           "old: trial = x + t d (copy, daxpy)": lambda: (np.copyto(trial, x), daxpy(d, trial, a=1.0))}
+    new = {"new: pair pass (slope, s, y, dots, ‖g₊‖∞, finite test)":
+           lambda: pair_pass(memory.parts, g_new, g, d, 0.5, S, Y),
+           "direction pass 1: Zᵀg": lambda: Zu @ g,
+           "new: pass 2 with −γ g, gᵀd and the trial point":
+           lambda: direction_pass(memory.parts, Zu, coef, g, 0.5, d, x, trial, 1.0)}
+    times: dict[str, list[float]] = {}
+    for k in range(repeats):
+        for ops in ((old, new) if k % 2 == 0 else (new, old)):
+            call(trial, compiled.parameters, out=(np.empty(1), g_new))      # an evaluation between
+            for name, op in ops.items():
+                c = time.process_time()
+                op()
+                times.setdefault(name, []).append(time.process_time() - c)
+    return {name: float(np.median(v)) for name, v in times.items()}
+
+
+def pass_table(name: str, n: int, profile: dict) -> str:
+    old = sum(v for k, v in profile.items() if not k.startswith("new:"))
+    new = sum(v for k, v in profile.items() if not k.startswith("old:"))
+    t = (f"\nOne lean iteration's n-vector passes at {name} (n = {n}), CPU ms, median, after an evaluation:\n\n"
+         "| pass | ms |\n|---|---|\n")
+    t += "".join(f"| {k} | {1e3 * v:.3f} |\n" for k, v in profile.items())
+    return t + f"| **unfused total** | **{1e3 * old:.2f}** |\n| **fused total** | **{1e3 * new:.2f}** |\n"
+
+
 def table(results: list[dict], iterations: int, repeats: int, history: int, cpu: bool = False) -> str:
     t = (f"L-BFGS, {iterations} iterations, history m = {history}, compiled φ/∇φ; median of {repeats} "
          f"alternating rounds, {'process CPU time' if cpu else 'wall clock'}.\n\n"
@@ -192,10 +265,13 @@ def main(argv=None) -> int:
                     help="time the solves by process CPU time instead of the wall clock (a loaded machine)")
     ap.add_argument("--method", nargs="+", default=list(METHODS), choices=METHODS)
     ap.add_argument("--json", help="also write the medians to this JSON file")
+    ap.add_argument("--passes", action="store_true",
+                    help="also time every n-vector pass of one iteration, unfused against fused")
     args = ap.parse_args(argv)
     if args.cpu:
         cpu_clock()
-    results = [measure(n, args.iterations, args.repeats, args.history, tuple(args.method)) for n in args.scenario]
+    results = [measure(n, args.iterations, args.repeats, args.history, tuple(args.method), args.passes)
+               for n in args.scenario]
     if args.json:
         Path(args.json).write_text(json.dumps({"results": results, "load": os.getloadavg(),
                                                "ocp": ocp.__file__}, indent=1))

@@ -125,7 +125,7 @@ def test_direction_pass_is_the_product_and_the_first_trial(with_pairs):
 
 
 @pytest.mark.usefixtures("small_blocks")
-def test_a_non_finite_trial_leaves_the_memory_finite():
+def test_a_non_finite_pair_is_refused_and_leaves_the_memory_finite():
     rng = np.random.default_rng(3)
     n = 20
     mem = Memory(2, n)
@@ -136,12 +136,14 @@ def test_a_non_finite_trial_leaves_the_memory_finite():
         mem.direction(g, d)
         x_new = x + 0.5 * d
         assert mem.push(0.5, d, B @ x_new, g)
+        assert mem.gradient_norm == np.max(np.abs(B @ x_new))
         x, g = x_new, B @ x_new
     before = np.empty(n)
     mem.direction(g, before)
-    bad = B @ (x + d)
+    bad = B @ (x + before)
     bad[3] = np.nan
-    assert math.isnan(mem.probe(bad, g, before, 1.0))  # the slope is the finite test
+    assert math.isnan(lbfgs_passes.finite_slope(bad, before))   # the slope is the finite test
+    assert not mem.push(1.0, before, bad, g) and mem.count == 2
     r = mem.spare
     assert np.all(mem.S[r] == 0.0) and np.all(mem.Y[r] == 0.0)
     after = np.empty(n)

@@ -10,9 +10,17 @@ through its compact representation (:mod:`ocp.solvers.lbfgs_memory`), and a
 step satisfying the strong Wolfe conditions (:mod:`ocp.solvers.line_search`).
 Without bounds, L-BFGS-B's generalised Cauchy point and subspace minimisation
 are wasted work; here an iteration is two passes over the 2m stored vectors
-and about ten passes over single n-vectors, all in place on preallocated
-arrays through BLAS: nothing of size n is allocated per iteration except what
-the evaluations themselves return (timings: benchmarks/README.md).
+(the second also writing the first trial point x + d and gᵀd), one ``ddot``
+per evaluation (the line search's slope, which is also the gradient's finite
+test) and one fused pass over the accepted trial that gives the memory its
+pair (s, y, sᵀy, yᵀy, sᵀs, ‖g‖∞) (:mod:`ocp.solvers.lbfgs_passes`). Everything is
+in place on preallocated arrays: the evaluations write their gradients into
+a reused pool, and the tracker borrows the trial buffer instead of copying a
+new best point, so nothing of size n is allocated per iteration after the
+first few (timings: benchmarks/README.md). The blocked passes add the partial
+sums of the dot products in another order than whole-vector BLAS calls, so
+the iterates agree with an unfused implementation to round-off, not bit for
+bit (tests/test_lbfgs_fused.py).
 
 Its stopping tests are those of the scipy path (L-BFGS-B's): the largest
 gradient entry <= gtol (the projected gradient is the gradient without
@@ -41,7 +49,7 @@ from .. import _checks
 from ..solution import Solution, Status
 from .base import AbstractSolver, renamed_field, stopping_status
 from .lbfgs_memory import Memory, workspace
-from .lbfgs_passes import GradientPool
+from .lbfgs_passes import GradientPool, finite_slope
 from .line_search import MAX_LINE_SEARCH, LineSearch
 from .tracking import Tracker
 
@@ -273,7 +281,7 @@ def minimise_lean(tracker, u0: np.ndarray, f0: float, g0: np.ndarray, *, history
         t1 = 1.0 if memory.gamma is not None else 1.0 / math.sqrt(-slope0)
         search = LineSearch(tracker.evaluate, x, d, f, slope0, budget, x_next, trial_step=trial_step,
                             g0=g, gradients=gradients, in_use=in_use, release=tracker.release,
-                            probe=lambda g_new, t, g=g: memory.probe(g_new, g, d, t))
+                            probe=lambda g_new, t: finite_slope(g_new, d))
         step, f_new, g_new, kind = search.search(t1)
         if kind == "roundoff":
             return Status.CONVERGED, _ROUNDOFF_MESSAGE, iterations
@@ -283,7 +291,7 @@ def minimise_lean(tracker, u0: np.ndarray, f0: float, g0: np.ndarray, *, history
                 continue                              # retry along −γ g with no pairs
             return (*end, iterations)
         x_new = search.point(step)                    # x_next holds x + t d
-        if not memory.push(step, d, g_new, g):        # the pair of the trial's pass, or made now
+        if not memory.push(step, d, g_new, g):        # s, y, their products and ‖g_new‖∞ in one pass
             stats["n_skipped_updates"] += 1
         x, x_next = x_new, x                          # swap buffers: no copy
         f_old, f, g = f, f_new, g_new

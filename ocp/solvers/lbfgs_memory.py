@@ -88,10 +88,13 @@ class Memory:
       everything else is m×m. The new column of SᵀY and YᵀY needs s_iᵀy_k and
       y_iᵀy_k for the older pairs: y_k = g_{k+1} − g_k, so these are differences of
       the products with g_{k+1} (this pass) and g_k (kept from the previous one)
-      and cost no pass of their own; s_kᵀy_k and y_kᵀy_k are computed directly.
+      and cost no pass of their own; s_kᵀy_k and y_kᵀy_k come from the one fused
+      pass of :meth:`push`, which also writes s_k and y_k into the spare slot.
       That is 2 passes over the 2m stored vectors per iteration, where the
       two-loop recursion also makes 2 but re-reads and rewrites its n-vector q
-      4m times (which drops out of cache for large n).
+      4m times (which drops out of cache for large n); the second pass also
+      writes the line search's first trial x + d
+      (:func:`ocp.solvers.lbfgs_passes.direction_pass`).
     * :meth:`two_loop`: the two-loop recursion itself (N&W Alg. 7.4), kept as the
       reference the tests compare the compact product with.
 
@@ -112,7 +115,6 @@ class Memory:
         self.Zg_prev = None             # Zᵀg of the previous iteration (used slots)
         self.coef = np.zeros(2 * self.slots)
         self.parts = blocks(n)          # the blocks of the fused passes
-        self._probed = None             # what probe() computed: (t, g_new, g, d, sᵀy, yᵀy, sᵀs, ‖g_new‖∞)
         self.gradient_norm = None       # ‖g_new‖∞ of the last pair pushed (or refused)
 
     @property
@@ -123,38 +125,22 @@ class Memory:
         """Drop the pairs (γ is kept)."""
         self.order, self.pending = [], None
 
-    def probe(self, g_new, g, d, step) -> float:
-        """The candidate pair of a trial x + t d (t = ``step``), written into the spare slot: g_newᵀd.
-
-        One pass (:func:`ocp.solvers.lbfgs_passes.pair_pass`) gives the line search its
-        slope and :meth:`push` the pair, sᵀy, yᵀy, sᵀs and ‖g_new‖∞, so that accepting the
-        trial costs no further pass. A non-finite slope (g_new not finite) zeroes the slot's
-        rows again: every used row must stay finite for :meth:`direction`.
-        """
-        r = self.spare
-        slope, sy, yy, ss, gmax = pair_pass(self.parts, g_new, g, d, step, self.S[r], self.Y[r])
-        if math.isfinite(slope):
-            self._probed = (step, g_new, g, d, sy, yy, ss, gmax)
-        else:
-            self.S[r].fill(0.0)
-            self.Y[r].fill(0.0)
-            self._probed = None
-        return slope
-
     def push(self, step, d, g_new, g) -> bool:
         """Store s = t d (t = ``step``), y = g_new − g unless sᵀy <= ε‖s‖‖y‖; True if stored.
 
-        Uses the pair :meth:`probe` wrote if it was made from these arguments, else makes
-        it now. Afterwards :attr:`gradient_norm` is ‖g_new‖∞ (g_new finite).
+        One pass (:func:`ocp.solvers.lbfgs_passes.pair_pass`) writes s and y into the
+        spare slot and gives sᵀy, yᵀy, sᵀs and ‖g_new‖∞ (then :attr:`gradient_norm`). A
+        g_new that is not finite (its slope g_newᵀd is not) is refused and the slot's rows
+        zeroed again: every used row must stay finite for :meth:`direction`.
         """
-        p = self._probed
-        if p is None or p[0] != step or p[1] is not g_new or p[2] is not g or p[3] is not d:
-            self.probe(g_new, g, d, step)
-            p = self._probed
-        self._probed = None
         r = self.spare
+        s, y = self.S[r], self.Y[r]
+        slope, sy, yy, ss, self.gradient_norm = pair_pass(self.parts, g_new, g, d, step, s, y)
         self.used = max(self.used, r + 1)
-        sy, yy, ss, self.gradient_norm = p[4:]
+        if not math.isfinite(slope):
+            s.fill(0.0)
+            y.fill(0.0)
+            return False
         if not (sy > CURVATURE_EPS * math.sqrt(ss * yy)) or not math.isfinite(sy):
             return False
         self.SY[r, r], self.YY[r, r] = sy, yy

@@ -4,20 +4,19 @@ Every operation of an L-BFGS iteration on an n-vector (n = ``n_controls``) is
 memory-bound: at cloth-50 (n = 750 000, 6 MB a vector) one BLAS pass moves a
 vector at ~14 GB/s, ~0.4 ms, while the arithmetic is free. Several such
 operations on the same vectors therefore cost one pass if they run block by
-block: a block of ``BLOCK`` doubles (128 KiB) of each of the five or six
-vectors involved stays in the 2 MiB L2 cache while every operation reads it.
-The functions here do that with the same BLAS kernels (``ddot``, ``daxpy``,
+block: a block of ``BLOCK`` doubles (128 KiB) of each of the five vectors
+involved stays in the 2 MiB L2 cache while every operation reads it. The
+functions here do that with the same BLAS kernels (``ddot``, ``daxpy``,
 ``idamax``) and numpy ufuncs on block views, so the only change against one
 whole-vector call per operation is the order in which a dot product's partial
 sums are added (the results agree to round-off; benchmarks/README.md).
 
-:func:`pair_pass`  after an evaluation at x + t d (the trial's gradient g₊):
-    the slope g₊ᵀd of the line search, the candidate pair s = t d, y = g₊ − g
-    written into its memory slot, sᵀy, yᵀy, sᵀs and ‖g₊‖∞ — one pass instead
-    of nine (the finite test of g₊ included: see :func:`pair_pass`).
-:func:`direction_pass`  the second product of the compact representation,
-    d = −γ g + Zᵀc, with gᵀd and the line search's first trial x + t₁ d — one
-    pass instead of five.
+:func:`pair_pass`  after the line search accepted x + t d (gradient g₊): the
+    pair s = t d, y = g₊ − g written into its memory slot, g₊ᵀd, sᵀy, yᵀy, sᵀs
+    and ‖g₊‖∞ — one pass instead of seven.
+:func:`direction_pass`  the end of the compact representation's second
+    product, d = −γ g + Zᵀc, with gᵀd and the line search's first trial
+    x + t₁ d — one blocked pass instead of four.
 :class:`GradientPool`  the few n-vectors the evaluations write their gradients
     into, reused, so that an iteration allocates nothing of size n.
 """
@@ -27,11 +26,11 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import blas
 
-__all__ = ["BLOCK", "GradientPool", "blocks", "direction_pass", "pair_pass"]
+__all__ = ["BLOCK", "GradientPool", "blocks", "direction_pass", "finite_slope", "pair_pass"]
 
 BLOCK = 16384     # doubles per block: 128 KiB a vector, ~0.8 MiB for the six of direction_pass
 
-_ddot, _daxpy, _idamax = blas.ddot, blas.daxpy, blas.idamax
+_ddot, _daxpy, _idamax, _dgemv = blas.ddot, blas.daxpy, blas.idamax, blas.dgemv
 
 
 def blocks(n: int) -> list[slice]:
@@ -39,19 +38,22 @@ def blocks(n: int) -> list[slice]:
     return [slice(i, min(i + BLOCK, n)) for i in range(0, n, BLOCK)]
 
 
+def finite_slope(g: np.ndarray, d: np.ndarray) -> float:
+    """gᵀd by one ``ddot``, which is also the finite test of g: it is finite exactly when
+    every entry of g is (a NaN or inf entry makes its product NaN or ±inf whatever d_i;
+    finite entries could only overflow the sum beyond 1e308, which then counts as
+    non-finite). The line search needs the slope anyway, so the test costs no pass."""
+    return _ddot(g, d)
+
+
 def pair_pass(parts: list[slice], g_new: np.ndarray, g: np.ndarray, d: np.ndarray, t: float,
               s: np.ndarray, y: np.ndarray) -> tuple[float, float, float, float, float]:
     """One pass: s = t d, y = g_new − g (written in place) and (g_newᵀd, sᵀy, yᵀy, sᵀs, ‖g_new‖∞).
 
-    parts : :func:`blocks` of n.  g_new, g, d : (n,) the trial's gradient, the
-    iterate's gradient, the direction.  t : the step.  s, y : (n,) outputs (rows
-    of the memory's spare slot).
-
-    The slope g_newᵀd is finite exactly when every entry of g_new is (a NaN or
-    inf entry makes its product NaN or ±inf, whatever d_i; finite entries can
-    only overflow the sum beyond 1e308, which then counts as non-finite): the
-    caller uses it as the finite test of the gradient, which costs no pass of
-    its own.
+    parts : :func:`blocks` of n.  g_new, g, d : (n,) the accepted trial's gradient,
+    the iterate's gradient, the direction.  t : the step.  s, y : (n,) outputs
+    (rows of the memory's spare slot). A non-finite g_new gives a non-finite
+    g_newᵀd (:func:`finite_slope`).
     """
     slope = sy = yy = ss = 0.0
     gmax = 0.0
@@ -72,21 +74,24 @@ def pair_pass(parts: list[slice], g_new: np.ndarray, g: np.ndarray, d: np.ndarra
 def direction_pass(parts: list[slice], Z: np.ndarray, coef: np.ndarray | None, g: np.ndarray, gamma: float,
                    out: np.ndarray, x: np.ndarray | None = None, trial: np.ndarray | None = None,
                    t: float = 1.0) -> float:
-    """One pass: out = −γ g + Zᵀcoef (in place), and trial = x + t out if x is given; returns gᵀout.
+    """out = −γ g + Zᵀcoef (in place), and trial = x + t out if x is given; returns gᵀout.
 
     parts : :func:`blocks` of n.  Z : (k, n) the stored vectors read (rows).
     coef : (k,) their coefficients, or None for out = −γ g.  g, out : (n,).
     x, trial : (n,) the iterate and the line search's trial buffer, or None.
 
-    A row with coefficient 0 still enters the product: every row of Z must be finite.
+    Zᵀcoef is one whole ``dgemv`` (reading Z dominates; blocking it measured no faster),
+    then one blocked pass adds −γ g and forms gᵀout and the trial point. A row with
+    coefficient 0 still enters the product: every row of Z must be finite.
     """
+    if coef is not None:
+        _dgemv(1.0, Z.T, coef, beta=0.0, y=out, overwrite_y=1)
     slope = 0.0
     for b in parts:
         ob, gb = out[b], g[b]
         if coef is None:
             np.multiply(gb, -gamma, out=ob)
         else:
-            np.matmul(coef, Z[:, b], out=ob)      # a BLAS gemv on the block's columns (lda = n): no copy
             _daxpy(gb, ob, a=-gamma)
         slope += _ddot(gb, ob)
         if x is not None:

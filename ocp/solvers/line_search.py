@@ -82,10 +82,10 @@ class LineSearch:
     release : ``release(trial)``, called before the trial buffer is overwritten; given, the
         evaluations lend the buffer (``borrowed=True``: the tracker keeps a best point by
         reference until it is released, instead of copying it). None: no lending.
-    probe : ``probe(∇φ, t) -> line'(t)``, the slope by a pass that also does the
-        caller's work on the trial (:meth:`ocp.solvers.lbfgs_memory.Memory.probe`); it is
-        also the gradient's finite test (a NaN/inf entry makes the slope non-finite).
-        None: the slope by one ``ddot``.
+    probe : ``probe(∇φ, t) -> line'(t)``, the slope, used also as the gradient's finite
+        test in place of the tracker's own pass (a NaN/inf entry makes the slope
+        non-finite: :func:`ocp.solvers.lbfgs_passes.finite_slope`). None: the tracker
+        tests the gradient and the slope is one ``ddot``.
 
     Keeps the trial point in that one buffer; each evaluation's gradient is kept by
     reference (no copy).
