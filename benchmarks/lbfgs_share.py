@@ -143,7 +143,7 @@ def direction_floor(compiled, history: int, repeats: int) -> dict:
 
 
 def pass_profile(compiled, history: int, repeats: int) -> dict:
-    """CPU time of every n-vector pass of one lean iteration (first trial accepted, full memory),
+    """CPU time of every n-vector pass of one lean iteration (first trial accepted, full memory, m pairs),
     the separate operations of the unfused loop against the fused passes, each iteration after
     an evaluation (which leaves the caches as a solve does), the two orders alternating.
 
@@ -154,7 +154,7 @@ def pass_profile(compiled, history: int, repeats: int) -> dict:
 
     from ocp._buffers import all_finite
     from ocp.solvers.lbfgs_memory import Memory, workspace
-    from ocp.solvers.lbfgs_passes import direction_pass, pair_pass
+    from ocp.solvers.lbfgs_passes import direction_pass, finite_slope, pair_pass
 
     rng = np.random.default_rng(0)
     u = bench.controls(compiled)
@@ -186,10 +186,11 @@ def pass_profile(compiled, history: int, repeats: int) -> dict:
            "old: pass 2, d += Zᵀc (dgemv)": lambda: blas.dgemv(1.0, Zu.T, coef, beta=1.0, y=d, overwrite_y=1),
            "old: slope gᵀd": lambda: ddot(g, d),
            "old: trial = x + t d (copy, daxpy)": lambda: (np.copyto(trial, x), daxpy(d, trial, a=1.0))}
-    new = {"new: pair pass (slope, s, y, dots, ‖g₊‖∞, finite test)":
+    new = {"new: slope g₊ᵀd (also the finite test)": lambda: finite_slope(g_new, d),
+           "new: pair pass (s, y, sᵀy, yᵀy, sᵀs, ‖g₊‖∞)":
            lambda: pair_pass(memory.parts, g_new, g, d, 0.5, S, Y),
            "direction pass 1: Zᵀg": lambda: Zu @ g,
-           "new: pass 2 with −γ g, gᵀd and the trial point":
+           "new: pass 2 (dgemv) + blocked −γ g, gᵀd, trial point":
            lambda: direction_pass(memory.parts, Zu, coef, g, 0.5, d, x, trial, 1.0)}
     times: dict[str, list[float]] = {}
     for k in range(repeats):
