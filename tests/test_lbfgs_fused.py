@@ -83,12 +83,12 @@ def test_fused_iterates_are_those_of_a_plain_two_loop_lbfgs_and_reach_the_closed
     assert sol.objective == pytest.approx(phi_star, rel=1e-10)
     np.testing.assert_allclose(sol.u, u_star, atol=1e-7 * np.max(np.abs(u_star)))
     ref = plain_lbfgs(lambda u: problem.objective_and_gradient(u), np.zeros(problem.n_controls),
-                      m=3, max_iter=8, gtol=0.0, ftol=0.0)
+                      m=3, max_iter=12, gtol=0.0, ftol=0.0)
     scale = np.max(np.abs(u_star))
     # m = 3 < the iterations compared, so the ring buffer wraps; before the iterates reach the
     # optimum's round-off, the two differ only by the order of the partial sums
     for k, x_ref in enumerate(ref, start=1):
-        assert np.max(np.abs(seen[k] - x_ref)) <= 1e-11 * scale, k
+        assert np.max(np.abs(seen[k] - x_ref)) <= 1e-13 * scale, k      # observed: <= 7e-15
     assert np.max(np.abs(ref[-1] - u_star.ravel())) > 1e-6 * scale     # still far from converged
 
 

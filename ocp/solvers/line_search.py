@@ -79,10 +79,11 @@ class LineSearch:
     gradients : a :class:`ocp.solvers.lbfgs_passes.GradientPool` that gives each
         evaluation its output buffer (none of g0, the best and the lowest trial's
         gradients, nor any array ``in_use()`` returns), or None for fresh arrays.
+    in_use : ``in_use() -> arrays`` the caller still holds (e.g. the tracker's best gradient).
     release : ``release(trial)``, called before the trial buffer is overwritten; given, the
         evaluations lend the buffer (``borrowed=True``: the tracker keeps a best point by
         reference until it is released, instead of copying it). None: no lending.
-    probe : ``probe(∇φ, t) -> line'(t)``, the slope, used also as the gradient's finite
+    slope_of : ``slope_of(∇φ, t) -> line'(t)``, the slope, used also as the gradient's finite
         test in place of the tracker's own pass (a NaN/inf entry makes the slope
         non-finite: :func:`ocp.solvers.lbfgs_passes.finite_slope`). None: the tracker
         tests the gradient and the slope is one ``ddot``.
@@ -92,7 +93,7 @@ class LineSearch:
     """
 
     def __init__(self, evaluate: Callable, x, d, f0, slope0, budget, trial, *, trial_step=None, g0=None,
-                 gradients=None, probe: Callable | None = None, in_use: Callable = tuple,
+                 gradients=None, slope_of: Callable | None = None, in_use: Callable = tuple,
                  release: Callable | None = None):
         self.evaluate, self.x, self.d = evaluate, x, d
         self.f0, self.slope0 = f0, slope0
@@ -102,7 +103,7 @@ class LineSearch:
         self.nonfinite = 0
         self.trial_step = trial_step    # the t whose point is in self.trial
         self.lowest = None              # the finite Trial with the lowest φ <= φ(0), if any
-        self.g0, self.gradients, self.probe, self.in_use = g0, gradients, probe, in_use
+        self.g0, self.gradients, self.slope_of, self.in_use = g0, gradients, slope_of, in_use
         self.release = release          # release(trial) before the trial buffer is overwritten; then the
                                         # evaluations lend it (borrowed=True) instead of having it copied
 
@@ -126,16 +127,16 @@ class LineSearch:
 
         def check(g):
             nonlocal slope
-            slope = self.probe(g, t)
+            slope = self.slope_of(g, t)
             return math.isfinite(slope)
 
         kwargs = {} if self.release is None else {"borrowed": True}
-        f, g, finite = self.evaluate(self.point(t), out=out, check=None if self.probe is None else check, **kwargs)
+        f, g, finite = self.evaluate(self.point(t), out=out, check=None if self.slope_of is None else check, **kwargs)
         self.evaluations += 1
         if not finite:
             self.nonfinite += 1
             return math.inf, math.nan, None, False
-        if self.probe is None:
+        if self.slope_of is None:
             slope = _ddot(g, self.d)
         if f <= self.f0 and (self.lowest is None or f < self.lowest.f):
             self.lowest = Trial(t, f, slope, g)

@@ -107,7 +107,7 @@ class Tracker:
         u is read in place (zero-copy); dφ/du is written straight into ``out`` ((n_controls,)
         float64, contiguous) if given, else into a fresh array. ``check(dφ/du) -> bool``, if
         given, replaces the finite test of the gradient (a solver whose own pass over it
-        proves it: :meth:`ocp.solvers.lbfgs_memory.Memory.probe`); it is called only when φ
+        proves it: :func:`ocp.solvers.lbfgs_passes.finite_slope`); it is called only when φ
         is finite. With ``keep_last_u`` u is copied once, for ``last`` and ``best_u`` alike;
         without, only a new best is copied (into one reused buffer) and a non-finite trial
         (for ``last``). ``borrowed``: the caller keeps u unchanged until it calls
