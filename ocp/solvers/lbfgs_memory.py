@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.linalg import blas, solve_triangular
+from scipy.linalg import blas, lapack
 
 from .lbfgs_passes import blocks, direction_pass, pair_pass
 
@@ -45,6 +45,23 @@ __all__ = ["CURVATURE_EPS", "Memory", "workspace"]
 CURVATURE_EPS = float(np.finfo(float).eps)   # skip a pair when sᵀy <= ε ‖s‖ ‖y‖
 
 _ddot, _daxpy, _dscal = blas.ddot, blas.daxpy, blas.dscal
+_dtrtrs = lapack.dtrtrs
+
+
+def _solve_r(M: np.ndarray, rhs: np.ndarray, transposed: bool) -> np.ndarray:
+    """R⁻¹ rhs (R⁻ᵀ rhs if ``transposed``), R the upper triangle of the (k, k) C-ordered M.
+
+    LAPACK's ``dtrtrs`` called as ``scipy.linalg.solve_triangular`` calls it (the same
+    numbers), without its checks and wrappers, which cost more than the k×k solve:
+    a C-ordered M is the Fortran-ordered Mᵀ, whose lower triangle is R.
+    """
+    if M.flags.f_contiguous:                          # k = 1
+        x, info = _dtrtrs(M, rhs, lower=0, trans=int(transposed))
+    else:
+        x, info = _dtrtrs(M.T, rhs, lower=1, trans=int(not transposed))
+    if info != 0:
+        raise np.linalg.LinAlgError(f"the L-BFGS memory's R is singular (dtrtrs info {info})")
+    return x
 
 
 def workspace(*shape) -> np.ndarray:
@@ -173,11 +190,10 @@ class Memory:
         if not self.order:                            # d = −H⁰ g
             return direction_pass(self.parts, Zu, None, g, gamma, out, x, trial, step)
         idx = np.array(self.order)
-        R = np.triu(self.SY[np.ix_(idx, idx)])
+        M = self.SY[np.ix_(idx, idx)]                 # R is its upper triangle (the rest is never read)
         a, b = Zg[2 * idx], Zg[2 * idx + 1]
-        w = solve_triangular(R, a, lower=False, check_finite=False)
-        u = solve_triangular(R, np.diag(R) * w + gamma * (self.YY[np.ix_(idx, idx)] @ w) - gamma * b,
-                             trans="T", lower=False, check_finite=False)
+        w = _solve_r(M, a, transposed=False)
+        u = _solve_r(M, M.diagonal() * w + gamma * (self.YY[np.ix_(idx, idx)] @ w) - gamma * b, transposed=True)
         coef = self.coef[:2 * self.used]
         coef[:] = 0.0
         coef[2 * idx], coef[2 * idx + 1] = -u, gamma * w
