@@ -25,7 +25,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.linalg import blas, solve_triangular
+from scipy.linalg import blas, lapack
+
+from .lbfgs_passes import blocks, direction_pass, pair_pass
 
 # numpy's private switch _set_madvise_hugepage(bool) -> previous bool, used by workspace() alone.
 # It is private numpy API (numpy._core.multiarray; numpy.core before numpy 2) and may move in a
@@ -42,7 +44,24 @@ __all__ = ["CURVATURE_EPS", "Memory", "workspace"]
 
 CURVATURE_EPS = float(np.finfo(float).eps)   # skip a pair when sᵀy <= ε ‖s‖ ‖y‖
 
-_ddot, _daxpy, _dscal, _dgemv = blas.ddot, blas.daxpy, blas.dscal, blas.dgemv
+_ddot, _daxpy, _dscal = blas.ddot, blas.daxpy, blas.dscal
+_dtrtrs = lapack.dtrtrs
+
+
+def _solve_r(M: np.ndarray, rhs: np.ndarray, transposed: bool) -> np.ndarray:
+    """R⁻¹ rhs (R⁻ᵀ rhs if ``transposed``), R the upper triangle of the (k, k) C-ordered M.
+
+    LAPACK's ``dtrtrs`` called as ``scipy.linalg.solve_triangular`` calls it (the same
+    numbers), without its checks and wrappers, which cost more than the k×k solve:
+    a C-ordered M is the Fortran-ordered Mᵀ, whose lower triangle is R.
+    """
+    if M.flags.f_contiguous:                          # k = 1
+        x, info = _dtrtrs(M, rhs, lower=0, trans=int(transposed))
+    else:
+        x, info = _dtrtrs(M.T, rhs, lower=1, trans=int(not transposed))
+    if info != 0:
+        raise np.linalg.LinAlgError(f"the L-BFGS memory's R is singular (dtrtrs info {info})")
+    return x
 
 
 def workspace(*shape) -> np.ndarray:
@@ -86,10 +105,13 @@ class Memory:
       everything else is m×m. The new column of SᵀY and YᵀY needs s_iᵀy_k and
       y_iᵀy_k for the older pairs: y_k = g_{k+1} − g_k, so these are differences of
       the products with g_{k+1} (this pass) and g_k (kept from the previous one)
-      and cost no pass of their own; s_kᵀy_k and y_kᵀy_k are computed directly.
+      and cost no pass of their own; s_kᵀy_k and y_kᵀy_k come from the one fused
+      pass of :meth:`push`, which also writes s_k and y_k into the spare slot.
       That is 2 passes over the 2m stored vectors per iteration, where the
       two-loop recursion also makes 2 but re-reads and rewrites its n-vector q
-      4m times (which drops out of cache for large n).
+      4m times (which drops out of cache for large n); the second pass also
+      writes the line search's first trial x + d
+      (:func:`ocp.solvers.lbfgs_passes.direction_pass`).
     * :meth:`two_loop`: the two-loop recursion itself (N&W Alg. 7.4), kept as the
       reference the tests compare the compact product with.
 
@@ -109,6 +131,8 @@ class Memory:
         self.pending = None             # slot of a new pair whose SY / YY column is still to fill
         self.Zg_prev = None             # Zᵀg of the previous iteration (used slots)
         self.coef = np.zeros(2 * self.slots)
+        self.parts = blocks(n)          # the blocks of the fused passes
+        self.gradient_norm = None       # ‖g_new‖∞ of the last pair pushed (or refused)
 
     @property
     def count(self) -> int:
@@ -119,13 +143,21 @@ class Memory:
         self.order, self.pending = [], None
 
     def push(self, step, d, g_new, g) -> bool:
-        """Store s = t d (t = ``step``), y = g_new − g unless sᵀy <= ε‖s‖‖y‖; True if stored."""
+        """Store s = t d (t = ``step``), y = g_new − g unless sᵀy <= ε‖s‖‖y‖; True if stored.
+
+        One pass (:func:`ocp.solvers.lbfgs_passes.pair_pass`) writes s and y into the
+        spare slot and gives sᵀy, yᵀy, sᵀs and ‖g_new‖∞ (then :attr:`gradient_norm`). A
+        g_new that is not finite (its slope g_newᵀd is not) is refused and the slot's rows
+        zeroed again: every used row must stay finite for :meth:`direction`.
+        """
         r = self.spare
         s, y = self.S[r], self.Y[r]
-        np.multiply(d, step, out=s)
-        np.subtract(g_new, g, out=y)
+        slope, sy, yy, ss, self.gradient_norm = pair_pass(self.parts, g_new, g, d, step, s, y)
         self.used = max(self.used, r + 1)
-        sy, yy, ss = _ddot(s, y), _ddot(y, y), _ddot(s, s)
+        if not math.isfinite(slope):
+            s.fill(0.0)
+            y.fill(0.0)
+            return False
         if not (sy > CURVATURE_EPS * math.sqrt(ss * yy)) or not math.isfinite(sy):
             return False
         self.SY[r, r], self.YY[r, r] = sy, yy
@@ -138,8 +170,14 @@ class Memory:
             self.spare = min(set(range(self.slots)) - set(self.order))
         return True
 
-    def direction(self, g: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """out = −H g by the compact representation, in place (two passes over Z)."""
+    def direction(self, g: np.ndarray, out: np.ndarray, x: np.ndarray | None = None,
+                  trial: np.ndarray | None = None, step: float = 1.0) -> float:
+        """out = −H g by the compact representation, in place (two passes over Z); returns gᵀout.
+
+        x, trial : (n,) if given, the second pass also writes the line search's first
+        trial point trial = x + t out (t = ``step``), so that it costs no pass of its own
+        (:func:`ocp.solvers.lbfgs_passes.direction_pass`).
+        """
         Zu = self.Z[:2 * self.used]
         Zg = Zu @ g                                   # s_iᵀg, y_iᵀg of every used slot, interleaved
         if self.pending is not None and self.Zg_prev is not None:
@@ -149,20 +187,17 @@ class Memory:
                 self.YY[i, r] = self.YY[r, i] = Zg[2 * i + 1] - self.Zg_prev[2 * i + 1]
         self.pending, self.Zg_prev = None, Zg
         gamma = 1.0 if self.gamma is None else self.gamma
-        np.multiply(g, -gamma, out=out)               # d = −H⁰ g …
-        if not self.order:
-            return out
+        if not self.order:                            # d = −H⁰ g
+            return direction_pass(self.parts, Zu, None, g, gamma, out, x, trial, step)
         idx = np.array(self.order)
-        R = np.triu(self.SY[np.ix_(idx, idx)])
+        M = self.SY[np.ix_(idx, idx)]                 # R is its upper triangle (the rest is never read)
         a, b = Zg[2 * idx], Zg[2 * idx + 1]
-        w = solve_triangular(R, a, lower=False, check_finite=False)
-        u = solve_triangular(R, np.diag(R) * w + gamma * (self.YY[np.ix_(idx, idx)] @ w) - gamma * b,
-                             trans="T", lower=False, check_finite=False)
+        w = _solve_r(M, a, transposed=False)
+        u = _solve_r(M, M.diagonal() * w + gamma * (self.YY[np.ix_(idx, idx)] @ w) - gamma * b, transposed=True)
         coef = self.coef[:2 * self.used]
         coef[:] = 0.0
         coef[2 * idx], coef[2 * idx + 1] = -u, gamma * w
-        _dgemv(1.0, Zu.T, coef, beta=1.0, y=out, overwrite_y=1)      # … − S u + γ Y w
-        return out
+        return direction_pass(self.parts, Zu, coef, g, gamma, out, x, trial, step)   # −γ g − S u + γ Y w
 
     def two_loop(self, g: np.ndarray, out: np.ndarray) -> np.ndarray:
         """out = −H g by the two-loop recursion (N&W Alg. 7.4), in place."""

@@ -59,7 +59,8 @@ class Tracker:
     ----------
     time_evaluation, n_evaluations : wall time [s] in, and number of, :meth:`evaluate` calls.
     best_objective, best_u, best_gradient : the finite evaluation with the lowest φ
-        (best_u (n_controls,); without ``keep_last_u`` one buffer, overwritten by the next best).
+        (best_u (n_controls,); without ``keep_last_u`` one buffer, overwritten by the next best,
+        or the solver's own array while it is lent: ``evaluate(..., borrowed=True)``, :meth:`release`).
     last : the latest :class:`Evaluation` (its ``u`` None for a finite one without ``keep_last_u``).
     history, history_time : φ and elapsed time [s] of every record.
     n_nonfinite : evaluations that returned NaN or inf.
@@ -77,6 +78,7 @@ class Tracker:
         self.keep_last_u = keep_last_u
         self._best_buffer = None        # (n_controls,) preallocated home of best_u (keep_last_u False)
         self._best_evaluated = None     # the best_u that evaluate() set (a solver may set its own)
+        self._f_out = np.empty(1)       # φ's output buffer when evaluate() is given ``out``
         self.time_limit = time_limit
         self.callbacks = ([ProgressPrinter(solver_name)] if verbose else []) + \
             ([callback] if callback is not None else [])
@@ -99,20 +101,24 @@ class Tracker:
         """φ(u), not counted or timed (for reporting, not for the optimiser)."""
         return float(self._objective(u, self.parameters)[0][0])
 
-    def evaluate(self, u):
+    def evaluate(self, u, out=None, check=None, borrowed=False):
         """(φ(u), dφ/du, finite): one counted, timed evaluation through the buffered Function.
 
-        u is read in place (zero-copy); dφ/du is written straight into the fresh array
-        returned. With ``keep_last_u`` u is copied once, for ``last`` and ``best_u``
-        alike; without, only a new best is copied (into one reused buffer) and a
-        non-finite trial (for ``last``).
+        u is read in place (zero-copy); dφ/du is written straight into ``out`` ((n_controls,)
+        float64, contiguous) if given, else into a fresh array. ``check(dφ/du) -> bool``, if
+        given, replaces the finite test of the gradient (a solver whose own pass over it
+        proves it: :func:`ocp.solvers.lbfgs_passes.finite_slope`); it is called only when φ
+        is finite. With ``keep_last_u`` u is copied once, for ``last`` and ``best_u`` alike;
+        without, only a new best is copied (into one reused buffer) and a non-finite trial
+        (for ``last``). ``borrowed``: the caller keeps u unchanged until it calls
+        :meth:`release` on it, so a new best is kept by reference, not copied.
         """
         t = time.perf_counter()
-        f, g = self._objective_gradient(u, self.parameters)
-        f = float(f[0])
+        f, g = self._objective_gradient(u, self.parameters, out=None if out is None else (self._f_out, out))
+        f, g = float(f[0]), g if out is None else out      # ``out`` itself, not a view of it
         self.time_evaluation += time.perf_counter() - t
         self.n_evaluations += 1
-        finite = math.isfinite(f) and all_finite(g)
+        finite = math.isfinite(f) and (all_finite(g) if check is None else bool(check(g)))
         best = finite and f < self.best_objective
         if self.keep_last_u or not finite:
             u = np.array(u, float)
@@ -121,7 +127,7 @@ class Tracker:
             self.last = Evaluation(u, f, g)
         else:
             if best:
-                self.best_u = self._keep_best(u)
+                self.best_u = u if borrowed else self._keep_best(u)
             self.last = Evaluation(None, f, g)
         if best:
             self.best_objective, self.best_gradient = f, g
@@ -129,6 +135,14 @@ class Tracker:
         if not finite:
             self.n_nonfinite += 1
         return f, g, finite
+
+    def release(self, u) -> None:
+        """The caller is about to overwrite ``u``, evaluated with ``borrowed=True``: if the best
+        iterate is kept there, copy it into the tracker's own buffer first."""
+        if self.best_u is u:
+            self.best_u = self._keep_best(u)
+            if self._best_evaluated is u:
+                self._best_evaluated = self.best_u
 
     def _keep_best(self, u) -> np.ndarray:
         """u copied into the reused best-iterate buffer (allocated at the first best)."""
