@@ -33,6 +33,13 @@ conjugate gradients, a fixed iteration count from a condition estimate),
 non-symmetric ∂F/∂x). When to use which, and what the symmetrisation means:
 :mod:`models.cloth_implicit`.
 
+``compression = "clamped"`` keeps the implicit step's matrix positive definite
+when springs are compressed: its Jacobian (never the force) replaces the
+springs' transverse factor 1 − L₀/L by a smooth clamp >= 0
+(:mod:`models.springs`). Light particles and long steps (k dt² / m of ~10 and
+more) need it, otherwise CG diverges on a compressed cloth; the default
+"exact" is the exact linearisation.
+
 ``implicit_families`` are the spring families whose Jacobians enter the
 implicit system (default all three). A family left out is integrated
 explicitly within the implicit step (its force stays in F, its blocks leave
@@ -135,6 +142,8 @@ class Cloth:
     cg_tolerance : relative residual ‖b − A Δv‖/‖b‖ the "cg" iteration count aims at.
     cg_iterations : None (chosen from the condition estimate) or a fixed count >= 1.
     preconditioner : "jacobi" (default) or "block_jacobi" (3 × 3 blocks), for "cg".
+    compression : "exact" (default) or "clamped": the compressed springs' transverse
+        stiffness in the implicit step's Jacobian, exact or clamped to >= 0 (module docstring).
     implicit_families : the spring families integrated implicitly by
         "implicit_euler" (default all three; module docstring).
     grid_shape : (rows, cols) for a grid cloth (set by :meth:`grid`), else None.
@@ -168,6 +177,7 @@ class Cloth:
     cg_tolerance: float = 1e-12
     cg_iterations: int | None = None
     preconditioner: str = "jacobi"
+    compression: str = "exact"
     implicit_families: tuple = SPRING_FAMILIES
     grid_shape: tuple | None = None
     masses: np.ndarray = field(init=False, repr=False)
@@ -224,6 +234,7 @@ class Cloth:
         _choice("integrator", self.integrator, INTEGRATORS)
         _choice("linear_solver", self.linear_solver, LINEAR_SOLVERS)
         _choice("preconditioner", self.preconditioner, linear_solve.PRECONDITIONERS)
+        springs.check_compression(self.compression)
         _set(self, "cg_tolerance", _checks.real("cg_tolerance", self.cg_tolerance, positive=True))
         if self.cg_iterations is not None:
             _set(self, "cg_iterations", _checks.integer("cg_iterations", self.cg_iterations, minimum=1))
@@ -400,16 +411,17 @@ class Cloth:
         return ClothForces(springs=self.springs, stiffness=self.stiffness, damping=self.damping,
                            rest_lengths=self.rest_lengths, implicit=self._implicit_springs, masses=self.masses,
                            gravity=self._g, drag=self.drag, obstacles=self.obstacles,
-                           symmetric=self.linear_solver in SYMMETRIC_SOLVERS, dim=self.dim)
+                           symmetric=self.linear_solver in SYMMETRIC_SOLVERS, dim=self.dim,
+                           compression=self.compression)
 
     def spring_kernel(self) -> ca.Function:
         """SX kernel ``(x_a, x_b, v_a, v_b, p) -> f_a`` of one spring, p = [k, c, L₀]; each (3,) [N]."""
         return springs.spring_kernel(self.dim)
 
     def spring_linearization_kernel(self, symmetric: bool = False) -> ca.Function:
-        """SX kernel ``(x_a, x_b, v_a, v_b, p) -> (f_a, G_x, G_v)`` of one spring
-        (:func:`models.springs.spring_linearization_kernel`)."""
-        return springs.spring_linearization_kernel(self.dim, symmetric)
+        """SX kernel ``(x_a, x_b, v_a, v_b, p) -> (f_a, G_x, G_v)`` of one spring, with this cloth's
+        ``compression`` (:func:`models.springs.spring_linearization_kernel`)."""
+        return springs.spring_linearization_kernel(self.dim, symmetric, self.compression)
 
     def particle_kernel(self, linearize: bool = False, symmetric: bool = False) -> ca.Function:
         """SX kernel ``(x, v) -> f`` (or ``-> (f, J_x, J_v)``) of the drag and obstacle forces on one
@@ -430,7 +442,8 @@ class Cloth:
         """Sparse K = ∂F/∂x [N/m] and D = ∂F/∂v [N s/m], (3n, 3n), at numeric x, v (n, 3).
 
         These are the matrices the implicit step uses (with "cg" and "ldl",
-        K is the symmetric part of ∂F/∂x).
+        K is the symmetric part of ∂F/∂x; with compression "clamped", K has the clamped
+        transverse stiffness).
         """
         return self._forces.numeric_jacobians(x, v)
 

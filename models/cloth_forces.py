@@ -46,6 +46,8 @@ class ClothForces:
     masses : (n_particles,) [kg].  gravity : (dim,) g [m/s²].  drag : c_air [kg/s].
     obstacles : :mod:`models.obstacles` obstacles.  symmetric : K from symmetric blocks.
     dim : spatial dimension.
+    compression : "exact" or "clamped", the springs' transverse stiffness under compression in K
+        (:mod:`models.springs`; F is exact either way).
     """
 
     springs: np.ndarray
@@ -59,6 +61,7 @@ class ClothForces:
     obstacles: tuple
     symmetric: bool
     dim: int
+    compression: str = "exact"
 
     @property
     def n_particles(self) -> int:
@@ -124,7 +127,8 @@ class ClothForces:
         k_nz = d_nz = ca.DM.zeros(assembly.sparsity.nnz(), 1)
         if imp.size:
             Fs, k_nz, d_nz = spr.linearized_spring_forces(X, V, self.springs[imp, 0], self.springs[imp, 1],
-                                                          self.spring_params(imp), assembly, self.symmetric)
+                                                          self.spring_params(imp), assembly, self.symmetric,
+                                                          self.compression)
             F = F + Fs
         if exp.size:
             F = F + self._lifted_springs(exp)(x, v, self.spring_params(exp))

@@ -114,7 +114,7 @@ class ClothBlocks:
         Kv = ca.MX.zeros(dim * n, 1)
         Hs = ca.MX.zeros(dim * dim, 0)
         if imp.size:
-            lin = spr.spring_linearization_kernel(dim, cf.symmetric).map(imp.size)
+            lin = spr.spring_linearization_kernel(dim, cf.symmetric, cf.compression).map(imp.size)
             Fs, Gx, Gv = lin(X[:, ia.tolist()], X[:, ib.tolist()], V[:, ia.tolist()], V[:, ib.tolist()],
                              cf.spring_params(imp))
             S = scatter_matrix(ia, ib, n)
@@ -166,7 +166,7 @@ class ClothBlocks:
         cf, dim, dt = self.forces, self.forces.dim, self.dt
         xa, xb, va, vb = (ca.SX.sym(s, dim) for s in ("x_a", "x_b", "v_a", "v_b"))
         p, dl, ddv = ca.SX.sym("p", spr.N_PARAMS), ca.SX.sym("dlam", dim), ca.SX.sym("ddv", dim)
-        f, gx, gv = spr.spring_linearization_kernel(dim, cf.symmetric)(xa, xb, va, vb, p)
+        f, gx, gv = spr.spring_linearization_kernel(dim, cf.symmetric, cf.compression)(xa, xb, va, vb, p)
         gx, gv = ca.reshape(gx, dim, dim), ca.reshape(gv, dim, dim)
         s_imp = -dt * ca.dot(dl, f + dt * ca.mtimes(gx, vb - va + ddv) + ca.mtimes(gv, ddv))
         s_exp = -dt * ca.dot(dl, spr.spring_force(xa, xb, va, vb, p))
@@ -210,7 +210,8 @@ def iteration_count(kappa: float, rtol: float, dt: float) -> int:
     if n > linear_solve.MAX_CG_ITERATIONS:
         warnings.warn(f"the implicit system is stiff (condition estimate {kappa:.3g} at dt={dt:g} s): CG needs "
                       f"{n} iterations per solve for cg_tolerance={rtol:g}, where a direct solve may be cheaper "
-                      "(for cloth up to about 30×30). Use linear_solver='ldl', a smaller dt, or set cg_iterations",
+                      "(for cloth up to about 30×30). Use linear_solver='ldl', a smaller dt, or set cg_iterations "
+                      "(and compression='clamped' if springs are compressed: the exact matrix may be indefinite)",
                       RuntimeWarning, stacklevel=4)
     return n
 
@@ -232,6 +233,8 @@ def step_residuals(system, q, forces, tol: float | None) -> np.ndarray:
         worst = int(np.argmax(r))
         warnings.warn(f"the CG solve of step {worst} reached a relative residual {r[worst]:.2e} > "
                       f"cg_tolerance={tol:g} ({int(np.sum(r > tol))} of {r.size} steps miss it). Raise "
-                      "cg_iterations, use a smaller dt, preconditioner='block_jacobi' or linear_solver='ldl'",
+                      "cg_iterations, use a smaller dt, preconditioner='block_jacobi' or linear_solver='ldl'; if CG "
+                      "diverges on compressed springs (light particles, long steps), compression='clamped' keeps "
+                      "the matrix positive definite",
                       RuntimeWarning, stacklevel=3)
     return r

@@ -14,6 +14,21 @@ Functions of one spring, with the spring's parameters p = [k_s, c_s, L₀_s]
 as an input, lifted over all springs with ``Function.map``. The Jacobians
 ∂F/∂x and ∂F/∂v of the whole system are assembled from per-spring dim × dim
 blocks by one constant sparse product (:func:`jacobian_assembly`).
+
+Compression clamp
+-----------------
+The position block of the spring force is
+
+    G_x = ∂f_a/∂x_b = k_s [d̂ d̂ᵀ + t (I − d̂ d̂ᵀ)] + (damping terms),    t = (L − L₀) / r ≈ 1 − L₀/L.
+
+Under compression (L < L₀) the transverse factor t is negative, so −G_x, and with
+light particles and long steps the implicit matrix M − dt D − dt² K, loses
+definiteness. With ``compression = "clamped"`` the linearisation (never the
+force) uses ρ_ε(t) = ½ (t + √(t² + ε²)) instead of t, ε = :data:`COMPRESSION_SOFTENING`:
+a C^∞ version of max(t, 0) (:func:`models.kernels.smooth_ramp`), so the transverse
+stiffness is never negative and the step stays smooth at L = L₀ where every
+spring of a cloth at rest sits. It is the usual definiteness fix of implicit cloth
+(Choi & Ko 2002 drop the compressive transverse term); ρ_ε(t) − max(t, 0) <= ε/2.
 """
 
 from __future__ import annotations
@@ -24,16 +39,20 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sps
 
-from .kernels import SAFE_NORM_EPS, safe_norm, scatter_matrix
+from .kernels import SAFE_NORM_EPS, safe_norm, scatter_matrix, smooth_ramp
 from .mesh import MIN_SCALE
 
-__all__ = ["N_PARAMS", "Assembly", "check_springs", "jacobian_assembly", "linearized_spring_forces",
-           "rest_mode_matrices", "spring_force", "spring_kernel", "spring_lengths", "spring_linearization_kernel",
-           "spring_params"]
+__all__ = ["COMPRESSION_MODES", "COMPRESSION_SOFTENING", "N_PARAMS", "Assembly", "check_compression", "check_springs",
+           "jacobian_assembly", "linearized_spring_forces", "rest_mode_matrices", "spring_force", "spring_kernel",
+           "spring_lengths", "spring_linearization_kernel", "spring_params"]
 
 N_PARAMS = 3  # p = [k, c, L₀] per spring
 ZERO_REST_LENGTH = 1e-9  # a rest length <= ZERO_REST_LENGTH · extent means coincident end points
 _INPUTS = ["x_a", "x_b", "v_a", "v_b", "p"]
+#: How the implicit step's Jacobian treats compressed springs (module docstring).
+COMPRESSION_MODES = ("exact", "clamped")
+#: ε of the clamp ρ_ε(t) of the transverse factor t = (L − L₀)/r: a strain of 1 %.
+COMPRESSION_SOFTENING = 0.01
 
 
 def check_springs(rest_positions: np.ndarray, springs: np.ndarray) -> np.ndarray:
@@ -87,18 +106,44 @@ def spring_kernel(dim: int) -> ca.Function:
     return ca.Function("cloth_spring", [xa, xb, va, vb, p], [spring_force(xa, xb, va, vb, p)], _INPUTS, ["f_a"])
 
 
-def spring_linearization_kernel(dim: int, symmetric: bool = False) -> ca.Function:
+def check_compression(value) -> str:
+    """``value`` if it is one of :data:`COMPRESSION_MODES`, else a TypeError / ValueError naming the fix."""
+    if not isinstance(value, str):
+        raise TypeError(f"compression must be a string, one of {COMPRESSION_MODES}, got {type(value).__name__} "
+                        f"{value!r}")
+    if value not in COMPRESSION_MODES:
+        raise ValueError(f"compression must be one of {COMPRESSION_MODES}, got {value!r}: 'clamped' keeps the "
+                         "implicit step's matrix positive definite under compression")
+    return value
+
+
+def _transverse_clamp(xa, xb, p, dim: int):
+    """k (ρ_ε(t) − t)(I − d̂ d̂ᵀ): what the clamp adds to G_x (module docstring), (dim, dim)."""
+    k, L0 = p[0], p[2]
+    d = xb - xa
+    r = ca.sqrt(ca.sumsqr(d) + SAFE_NORM_EPS**2)
+    dhat = d / r
+    t = (r - SAFE_NORM_EPS - L0) / r
+    return k * (smooth_ramp(t, COMPRESSION_SOFTENING) - t) * (ca.DM.eye(dim) - ca.mtimes(dhat, dhat.T))
+
+
+def spring_linearization_kernel(dim: int, symmetric: bool = False, compression: str = "exact") -> ca.Function:
     """SX kernel ``(x_a, x_b, v_a, v_b, p) -> (f_a, G_x, G_v)`` of one spring.
 
     G_x = ∂f_a/∂x_b and G_v = ∂f_a/∂v_b, each flattened column-major (dim²,);
     the spring's blocks of ∂F/∂x are −G_x at (a, a) and (b, b), +G_x at
     (a, b) and (b, a) (likewise for ∂F/∂v). ``symmetric`` replaces G_x by ½(G_x + G_xᵀ).
+    ``compression`` "clamped" replaces the transverse factor t of G_x by ρ_ε(t) >= 0
+    (module docstring); f_a is the exact force either way.
     """
+    check_compression(compression)
     xa, xb, va, vb, p = _symbols(dim)
     f = spring_force(xa, xb, va, vb, p)
     gx, gv = ca.jacobian(f, xb), ca.jacobian(f, vb)
     if symmetric:
         gx = 0.5 * (gx + gx.T)
+    if compression == "clamped":
+        gx = gx + _transverse_clamp(xa, xb, p, dim)
     return ca.Function("cloth_spring_lin", [xa, xb, va, vb, p], [f, ca.vec(gx), ca.vec(gv)],
                        _INPUTS, ["f_a", "G_x", "G_v"])
 
@@ -153,16 +198,16 @@ def jacobian_assembly(ia: np.ndarray, ib: np.ndarray, n_particles: int, dim: int
 
 
 def linearized_spring_forces(X, V, ia: np.ndarray, ib: np.ndarray, params: ca.DM, assembly: Assembly,
-                             symmetric: bool):
+                             symmetric: bool, compression: str = "exact"):
     """Spring forces and their Jacobian nonzeros on MX.
 
     X, V : (dim, n_particles) positions [m] and velocities [m/s], one column per particle.
     ia, ib, params : the springs and their (3, n_springs) parameters; ``assembly`` built for them.
     Returns F (dim·n, 1) [N] and the nonzeros of ∂F/∂x [N/m] and ∂F/∂v [N s/m] (nnz, 1) in
-    ``assembly.sparsity``.
+    ``assembly.sparsity``. ``symmetric``, ``compression``: as :func:`spring_linearization_kernel`.
     """
     dim, n = X.size1(), X.size2()
-    lin = spring_linearization_kernel(dim, symmetric).map(ia.size)
+    lin = spring_linearization_kernel(dim, symmetric, compression).map(ia.size)
     ia_l, ib_l = ia.tolist(), ib.tolist()
     Fs, Gx, Gv = lin(X[:, ia_l], X[:, ib_l], V[:, ia_l], V[:, ib_l], params)
     F = ca.reshape(ca.mtimes(Fs, scatter_matrix(ia, ib, n)), dim * n, 1)
