@@ -94,15 +94,16 @@ def test_free_edge_50_is_the_free_edge_shot_at_2500_particles(free_edge):
     scenario, small = free_edge
     cloth, problem = scenario.model, scenario.problem
     assert cloth.grid_shape == (50, 50) and problem.x0.shape == (2500, 3)
-    assert problem.n_steps * problem.dt == pytest.approx(small.problem.n_steps * small.problem.dt)
-    assert problem.dt == small.problem.dt / 4
-    assert _definiteness_margin(cloth, problem.dt) <= _definiteness_margin(small.model, small.problem.dt)
+    # the same 120 steps of 10 ms: dt² k / m = 25, so the step's Jacobian clamps compressed springs
+    assert (problem.n_steps, problem.dt) == (small.problem.n_steps, small.problem.dt)
+    assert _definiteness_margin(cloth, problem.dt) > 5 * _definiteness_margin(small.model, small.problem.dt)
+    assert cloth.compression == "clamped" and small.model.compression == "exact"
     assert cloth.masses.sum() == pytest.approx(0.5) and cloth.drag / cloth.masses[0] == pytest.approx(0.5)
     np.testing.assert_array_equal(np.sort(np.asarray(cloth.pinned)), np.arange(50))  # the whole top row
     assert cloth.cg_iteration_count(problem.dt) <= 200          # no warning either (_load turns it into an error)
     # the bottom row draws the sine wave (step 60), then the V (step 120), as at 16 × 16
     sine, vee = problem.keyframes
-    assert (sine.step, vee.step) == (240, 480)
+    assert (sine.step, vee.step) == (60, 120)
     np.testing.assert_array_equal(sine.particles, np.arange(2450, 2500))
     j = np.arange(50)
     np.testing.assert_allclose(sine.x[:, 1], 0.15 * np.sin(2 * np.pi * j / 49), atol=1e-12)
@@ -113,6 +114,13 @@ def test_free_edge_50_is_the_free_edge_shot_at_2500_particles(free_edge):
         model = stage.problem.model
         assert model.masses.sum() == pytest.approx(0.5) and model.drag / model.masses[0] == pytest.approx(0.5)
         assert model.stretch_stiffness == cloth.stretch_stiffness and model.bend_stiffness == cloth.bend_stiffness
+        assert model.compression == "clamped"
+    # α and β weigh the same motion at every level: the 16 × 16 file's, times (m_16 / m)(cols / 16)
+    m16 = small.model.masses[0]
+    for p in [s.problem for s in scenario.stages] + [problem]:
+        scale = m16 / p.model.masses[0] * p.model.grid_shape[1] / 16
+        assert p.alpha == pytest.approx(small.problem.alpha * scale, rel=5e-3)
+        assert p.smoothness == pytest.approx(small.problem.smoothness * scale, rel=5e-3)
 
 
 @pytest.mark.parametrize("name, sizes", [("cloth_ring_50", [36, 36, 64, 100]),
