@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/implicit.py [--table targets|scaling|stiffness|all] [--repeats N]
+    python benchmarks/implicit.py [--table targets|scaling|stiffness|compression|all] [--repeats N]
                                   [--sizes 10,20,30,50,70] [--out FILE]
 
 Problem (``problem(n)``): ``models.Cloth.grid(n, n, integrator="implicit_euler")``
@@ -27,6 +27,12 @@ stiffness
     k = 500 and 5,000 N/m on every spring at dt = 1/30 s (30 steps, 1 s), 20×20:
     condition estimate, CG iterations chosen, the worst achieved residual
     (``Cloth.linear_residuals``), φ+∇φ for Jacobi, block-Jacobi and "ldl".
+compression
+    the 50 × 50 free edge's light cloth (examples/scenarios/cloth_free_edge_50.toml's
+    physics, 0.2 g particles, dt² k / m = 25 at dt = 10 ms), unpinned, released from its
+    rest shape squeezed to 90 % plus 2 mm noise, 20 uncontrolled steps of 10 ms in the
+    VM: the worst CG residual and the rollout's CPU time for ``compression`` "exact"
+    and "clamped", Jacobi and block-Jacobi, and several iteration counts.
 
 Timing: process CPU time, median of ``--repeats`` interleaved rounds after a
 warm-up (:func:`round_robin`); BLAS pinned to one thread.
@@ -248,6 +254,28 @@ def stiffness_table(repeats: int, n: int = 20) -> list[dict]:
     return out
 
 
+def compression_table(repeats: int, n: int = 50, n_steps: int = 20) -> list[dict]:
+    out = []
+    light = dict(mass=0.0002, stretch_stiffness=50.0, shear_stiffness=20.0, bend_stiffness=1.0,
+                 stretch_damping=0.02, shear_damping=0.02, bend_damping=0.005, drag=0.0001,
+                 integrator="implicit_euler", cg_tolerance=1e-8, pinned=[])
+    x_rest = models.Cloth.grid(n, n, **light).rest_positions
+    x0 = 0.9 * x_rest + 0.002 * np.random.default_rng(0).normal(size=x_rest.shape)
+    for compression, pre, its in (("exact", "jacobi", 149), ("clamped", "jacobi", 149), ("clamped", "jacobi", 175),
+                                  ("clamped", "block_jacobi", 110), ("clamped", "block_jacobi", 125),
+                                  ("clamped", "block_jacobi", 135), ("clamped", "block_jacobi", 149)):
+        cloth = models.Cloth.grid(n, n, compression=compression, preconditioner=pre, cg_iterations=its, **light)
+        prob = ocp.KeyframeProblem(cloth, x0, np.zeros_like(x0), n_steps, 0.01,
+                                   [ocp.StateKeyframe(n_steps, x=x_rest)], alpha=1e-3)
+        traj = prob.simulate()
+        r = cloth.linear_residuals(traj.q, np.zeros((n_steps, x0.size)), 0.01, warn=False)
+        t = round_robin({"sim": lambda p=prob: p.simulate()}, repeats)
+        out.append({"compression": compression, "preconditioner": pre, "iterations": its,
+                    "max_residual": float(r.max()), "max_x": float(np.abs(traj.x).max()), "sim": t["sim"]})
+        print(out[-1], flush=True)
+    return out
+
+
 def _md(rows: list[dict], cols: list[tuple]) -> str:
     head = "| " + " | ".join(c[0] for c in cols) + " |\n|" + "---|" * len(cols) + "\n"
     body = "".join("| " + " | ".join(c[2](r[c[1]]) if r[c[1]] != "" else "–" for c in cols) + " |\n"
@@ -261,7 +289,7 @@ def _g(fmt):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--table", default="all", choices=("targets", "scaling", "stiffness", "all"))
+    ap.add_argument("--table", default="all", choices=("targets", "scaling", "stiffness", "compression", "all"))
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--sizes", default="10,20,30,50,70")
     ap.add_argument("--out", default=None, help="also write the tables (markdown) to this file")
@@ -286,6 +314,11 @@ def main(argv=None) -> int:
                     [("k [N/m]", "k", _g("g")), ("solver", "solver", str), ("preconditioner", "preconditioner", str),
                      ("κ estimate", "kappa_estimate", _g(".3g")), ("CG iterations", "iterations", str),
                      ("worst residual", "max_residual", _g(".1e")), ("φ+∇φ [s]", "grad", _g(".3f"))]) + "\n"
+    if args.table in ("compression", "all"):
+        text += _md(compression_table(args.repeats),
+                    [("compression", "compression", str), ("preconditioner", "preconditioner", str),
+                     ("CG iterations", "iterations", str), ("worst residual", "max_residual", _g(".1e")),
+                     ("max |x| [m]", "max_x", _g(".2f")), ("rollout [s]", "sim", _g(".2f"))]) + "\n"
     text += f"Load after: {os.getloadavg()[0]:.2f}\n"
     print("\n" + text)
     if args.out:
