@@ -11,6 +11,7 @@ compressed shape, generated C against the interpreter, and the residual check of
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -19,6 +20,7 @@ import scipy.sparse as sps
 
 import models
 import ocp
+from ocp.scenario import scenario_from_text
 from models.springs import COMPRESSION_SOFTENING, spring_linearization_kernel
 
 FD_STEP = 1e-5   # central differences along random directions: O(h²) truncation, ~1e-9 relative
@@ -178,3 +180,20 @@ def test_generated_c_equals_the_interpreter_with_the_clamp():
     (f1, g1), (f2, g2) = problem.objective_and_gradient(u), compiled.objective_and_gradient(u)
     assert f2 == pytest.approx(f1, rel=1e-13)
     np.testing.assert_allclose(g2, g1, rtol=0, atol=1e-12 * np.abs(g1).max())
+
+
+# ---------------------------------------------------------------------- scenario files
+SCENARIO = Path(__file__).resolve().parents[1] / "examples" / "scenarios" / "cloth_free_edge.toml"
+
+
+@pytest.mark.parametrize("value, error", [('"clamped"', None), ('"clampd"', "compression must be one of"),
+                                          ("1", "compression must be a string")])
+def test_a_scenario_sets_the_clamp_in_its_model_table(value, error):
+    text = SCENARIO.read_text().replace('integrator = "implicit_euler"',
+                                        f'integrator = "implicit_euler"\ncompression = {value}', 1)
+    if error is None:
+        assert scenario_from_text(text).model.compression == "clamped"
+        return
+    with pytest.raises(ValueError, match=error) as info:
+        scenario_from_text(text)
+    assert "line" in str(info.value)            # the scenario error names where
