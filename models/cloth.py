@@ -61,11 +61,11 @@ import numpy as np
 import scipy.sparse as sps
 from numpy.typing import ArrayLike
 
-from . import _checks, cloth_implicit, linear_solve, mesh, springs
+from . import _checks, cloth_checks, cloth_implicit, linear_solve, mesh, springs
+from .cloth_checks import INTEGRATORS, SPRING_FAMILIES, _set
 from .cloth_forces import ClothForces
 from .cloth_implicit import ClothBlocks
-from .integrators import LINEAR_SOLVERS, SYMMETRIC_SOLVERS, implicit_system, linearized_implicit_euler, symplectic_euler
-from .obstacles import Obstacle
+from .integrators import SYMMETRIC_SOLVERS, implicit_system, linearized_implicit_euler, symplectic_euler
 
 __all__ = ["Cloth", "INTEGRATORS", "SPRING_FAMILIES"]
 
@@ -73,46 +73,7 @@ __all__ = ["Cloth", "INTEGRATORS", "SPRING_FAMILIES"]
 # grid with either integrator: springs, their linearisation and the CasADi graph).
 _BYTES_PER_PARTICLE = 40_000
 
-SPRING_FAMILIES = ("stretch", "shear", "bend")
-INTEGRATORS = ("symplectic_euler", "implicit_euler")
 STABILITY_SAFETY = 0.9  # max_stable_dt returns this fraction of the estimated stability limit
-
-
-def _set(obj, name: str, value) -> None:
-    """Set a field of a frozen dataclass (during __post_init__)."""
-    object.__setattr__(obj, name, value)
-
-
-def _nonnegative(name: str, value, shape: tuple) -> np.ndarray:
-    arr = _checks.float_array(name, value, shape)
-    if np.any(arr < 0):
-        raise ValueError(f"{name} must be >= 0, got min {arr.min()}; stiffness and damping "
-                         "cannot be negative")
-    return arr
-
-
-def _choice(name: str, value, valid: tuple) -> None:
-    if value not in valid:
-        raise ValueError(f"{name} must be one of {valid}, got {value!r}{_checks.suggest(str(value), valid)}")
-
-
-def _obstacles(value) -> tuple:
-    """One obstacle or a sequence of them, as a tuple."""
-    obstacles = (value,) if isinstance(value, Obstacle) else tuple(value)
-    for ob in obstacles:
-        if not isinstance(ob, Obstacle):
-            raise TypeError(f"obstacles must hold models.obstacles objects (Plane, Ground, Sphere, "
-                            f"Torus), got {type(ob).__name__}")
-    return obstacles
-
-
-def _families(value) -> tuple:
-    """One spring family or a sequence of them, as a tuple in the order of SPRING_FAMILIES."""
-    families = (value,) if isinstance(value, str) else tuple(value)
-    for fam in families:
-        if fam not in SPRING_FAMILIES:
-            raise ValueError(f"implicit_families holds {fam!r}; valid families are {SPRING_FAMILIES}")
-    return tuple(f for f in SPRING_FAMILIES if f in families)
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -198,52 +159,9 @@ class Cloth:
                              f"got {X.shape}")
         _set(self, "rest_positions", X)
         _set(self, "faces", mesh.index_rows("faces", self.faces, X.shape[0], 3))
-        self._validate_springs(X)
-        self._validate_params(X.shape[0])
-        self._validate_options(X.shape[0])
-
-    def _validate_springs(self, X: np.ndarray) -> None:
-        """The three families, and from them ``springs``, ``family`` and ``rest_lengths``."""
-        fams = [mesh.index_rows(f"{fam}_springs", getattr(self, f"{fam}_springs"), X.shape[0], 2)
-                for fam in SPRING_FAMILIES]
-        for fam, S in zip(SPRING_FAMILIES, fams, strict=True):
-            _set(self, f"{fam}_springs", S)
-        pairs = np.concatenate(fams, axis=0)
-        _set(self, "rest_lengths", springs.check_springs(X, pairs))
-        _set(self, "springs", pairs)
-        _set(self, "family", np.concatenate([np.full(len(S), k) for k, S in enumerate(fams)]).astype(int))
-
-    def _validate_params(self, n: int) -> None:
-        """Stiffness and damping per spring, masses, gravity, pinned particles and drag."""
-        stiff, damp = [], []
-        for fam in SPRING_FAMILIES:
-            shape = (len(getattr(self, f"{fam}_springs")),)
-            stiff.append(_nonnegative(f"{fam}_stiffness", getattr(self, f"{fam}_stiffness"), shape))
-            damp.append(_nonnegative(f"{fam}_damping", getattr(self, f"{fam}_damping"), shape))
-        _set(self, "stiffness", np.concatenate(stiff))
-        _set(self, "damping", np.concatenate(damp))
-        _set(self, "masses", _checks.float_array("mass", self.mass, (n,), positive=True))
-        g = np.zeros(self.dim) if self.gravity is None else _checks.vector("gravity", self.gravity, self.dim)
-        _set(self, "_g", g)
-        _set(self, "pinned", _checks.indices("pinned", self.pinned, n))
-        _set(self, "drag", _checks.real("drag", self.drag, nonnegative=True))
-
-    def _validate_options(self, n: int) -> None:
-        """Obstacles, integrator, linear solver, implicit families and grid shape."""
-        _set(self, "obstacles", _obstacles(self.obstacles))
-        _choice("integrator", self.integrator, INTEGRATORS)
-        _choice("linear_solver", self.linear_solver, LINEAR_SOLVERS)
-        _choice("preconditioner", self.preconditioner, linear_solve.PRECONDITIONERS)
-        springs.check_compression(self.compression)
-        _set(self, "cg_tolerance", _checks.real("cg_tolerance", self.cg_tolerance, positive=True))
-        if self.cg_iterations is not None:
-            _set(self, "cg_iterations", _checks.integer("cg_iterations", self.cg_iterations, minimum=1))
-        _set(self, "implicit_families", _families(self.implicit_families))
-        if self.grid_shape is not None:
-            rows, cols = (int(s) for s in self.grid_shape)
-            if rows * cols != n:
-                raise ValueError(f"grid_shape {self.grid_shape} does not match {n} particles")
-            _set(self, "grid_shape", (rows, cols))
+        cloth_checks.validate_springs(self, X)
+        cloth_checks.validate_params(self, X.shape[0])
+        cloth_checks.validate_options(self, X.shape[0])
 
     # ------------------------------------------------------------------ constructors
     @classmethod
