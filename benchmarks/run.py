@@ -436,6 +436,25 @@ def implicit_targets(repeats: int) -> str:
               f"gradient vs reference {fig['grad_vs_ref']:.1e}.\n")
 
 
+def kept_sections(old: str, new: str) -> str:
+    """The ``## `` sections of the previous results file ``old`` that ``new`` does not write again.
+
+    Other scripts' figures and earlier passes' accounts live in results.md under their own
+    headings; a re-run replaces only its own sections (Results, Targets, Machine, and the
+    implicit cloth's with ``--implicit``) and keeps the rest, in their order, after them.
+    """
+    written = {line.strip() for line in new.splitlines() if line.startswith("## ")}
+    sections, current = [], None
+    for line in old.splitlines(keepends=True):
+        if line.startswith("## "):
+            current = [line]
+            sections.append(current)
+        elif current is not None:
+            current.append(line)
+    kept = ["".join(sec) for sec in sections if sec[0].strip() not in written]
+    return ("\n" + "".join(kept).rstrip("\n") + "\n") if kept else ""
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="all", choices=(*SCENARIOS, "all"))
@@ -460,8 +479,10 @@ def main(argv=None) -> int:
     if args.implicit:
         text += "\n" + implicit_targets(args.repeats)
     print("\n" + text)
-    Path(args.out).write_text(f"# Benchmark results\n\nWritten by `python benchmarks/run.py "
-                              f"--scenario {args.scenario} --repeats {args.repeats}`.\n\n" + text)
+    out = Path(args.out)
+    kept = kept_sections(out.read_text(encoding="utf-8") if out.exists() else "", text)
+    out.write_text(f"# Benchmark results\n\nWritten by `python benchmarks/run.py "
+                   f"--scenario {args.scenario} --repeats {args.repeats}`.\n\n" + text + kept, encoding="utf-8")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1, default=str))
     print(f"wrote {args.out}")
