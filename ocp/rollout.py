@@ -143,10 +143,16 @@ class StoredColumns:
         self.states = states
 
     def __getitem__(self, key):
+        """``[:, n]`` gives q_n (n_state, 1); ``[:, [n_1, n_2, …]]`` their columns side by side
+        (n_state, len) — what keyframes packed into one mapped cost read."""
         rows, n = key
-        if rows != slice(None) or n not in self.states:
+        steps = list(n) if isinstance(n, (list, tuple, np.ndarray)) else [n]
+        if rows != slice(None) or not steps or any(not isinstance(s, (int, np.integer)) or int(s) not in self.states
+                                                   for s in steps):
             raise IndexError(f"only whole stored states q_n, n in {sorted(self.states)}, can be read")
-        return self.states[n]
+        if isinstance(n, (list, tuple, np.ndarray)):
+            return ca.horzcat(*(self.states[int(s)] for s in steps))
+        return self.states[int(n)]
 
 
 def checkpoint_setting(checkpoints, memory_budget, n_steps: int):

@@ -18,6 +18,7 @@ import helpers
 import numpy as np
 import pytest
 
+import models
 import ocp
 from ocp._buffers import BufferedFunction
 from ocp.rollout import stored_sweep_bytes
@@ -107,10 +108,19 @@ def test_threads_give_the_serial_numbers(flock_problems):
 
 
 # ---------------------------------------------------------------------------- checkpointing
+def _cloth_with_packed_keyframes():
+    """Three state keyframes of one kind: their costs are one mapped Function over several columns."""
+    cloth = models.Cloth.grid(4, 4)
+    x0, v0 = cloth.initial_state()
+    return ocp.KeyframeProblem(cloth, x0, v0, n_steps=12, dt=0.01, alpha=1e-6, keyframes=[
+        ocp.StateKeyframe(6, x=x0 * 0.9), ocp.StateKeyframe(12, x=x0 + 0.1), ocp.StateKeyframe(9, x=x0 + 0.05)])
+
+
 @pytest.mark.parametrize("make, k", [(lambda: helpers.cloth(n=4, n_steps=37), 6),
                                      (lambda: helpers.shape_flock(), 3),
                                      (lambda: helpers.path_flock(), 30),
-                                     (lambda: helpers.path_flock(), 1)])
+                                     (lambda: helpers.path_flock(), 1),
+                                     (_cloth_with_packed_keyframes, 3)])
 def test_checkpointed_gradient_equals_the_stored_one(make, k):
     stored = make()
     checkpointed = stored.replace(checkpoints=k)
