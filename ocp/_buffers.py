@@ -71,15 +71,19 @@ class BufferedFunction:
         ins = [_flat_input(a, n, self.fn.name_in(i)) for i, (a, n) in enumerate(zip(args, self.nnz_in))]
         outs = [np.empty(n) for n in self.nnz_out] if out is None else [_flat_output(o, n) for o, n in
                                                                           zip(out, self.nnz_out)]
-        if self._lock.acquire(blocking=False):
-            try:
+        acquired = False
+        try:
+            acquired = self._lock.acquire(blocking=False)
+            if acquired:
                 if self._shared is None:
                     self._shared = self._new_buffer()
-                self._run(self._shared, ins, outs)
-            finally:
+                buffer = self._shared
+            else:                                # another thread holds the shared buffer
+                buffer = self._new_buffer()
+            self._run(buffer, ins, outs)
+        finally:
+            if acquired:
                 self._lock.release()
-        else:                                    # another thread holds the shared buffer
-            self._run(self._new_buffer(), ins, outs)
         return outs
 
     def _new_buffer(self):

@@ -123,6 +123,38 @@ def test_a_busy_buffer_sends_the_call_to_a_private_workspace(compiled):
     assert call._shared is shared and np.isnan(shared.w).all()   # the private call left it alone
 
 
+def test_a_workspace_in_use_is_refused_never_shared(cache_dir):
+    """Two calls in flight on one Workspace would overwrite each other's pointers (the C call
+    releases the GIL): the second is a RuntimeError, and every call that runs is exact."""
+    c = helpers.cloth(n=6, n_steps=40).compile(cache_dir=cache_dir)
+    nf = c.compile_info.native["objective_gradient"]
+    ws = nf.workspace()
+    us = [_controls(c, s) for s in range(2)]
+    refs = [c.objective_and_gradient(u) for u in us]
+    with ws.busy:                                          # a call "in flight"
+        with pytest.raises(RuntimeError, match="in use by another call"):
+            nf.run(ws, [us[0], c.parameters], [np.empty(1), np.empty(c.n_controls)])
+    outcomes = [[] for _ in us]
+
+    def work(k):
+        for _ in range(30):
+            out = [np.empty(1), np.empty(c.n_controls)]
+            try:
+                nf.run(ws, [us[k], c.parameters], out)
+            except RuntimeError:
+                outcomes[k].append("refused")
+            else:
+                outcomes[k].append(out[0][0] == refs[k][0] and np.array_equal(out[1], refs[k][1]))
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert all(o is True or o == "refused" for runs in outcomes for o in runs)
+    assert any(o is True for runs in outcomes for o in runs)           # the free workspace is used
+
+
 def test_threads_equal_serial_on_the_direct_path(cache_dir):
     c = helpers.cloth(n=6, n_steps=40).compile(cache_dir=cache_dir)
     assert c._call("objective_gradient").direct

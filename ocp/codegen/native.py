@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import ctypes
 import mmap
+import threading
 import weakref
 from pathlib import Path
 
@@ -78,6 +79,7 @@ class Workspace:
         if hasattr(mmap, "MADV_NOHUGEPAGE"):
             self._map.madvise(mmap.MADV_NOHUGEPAGE)
         self.w = np.frombuffer(self._map, dtype=np.float64)
+        self.busy = threading.Lock()             # held by the one call in flight (NativeFunction.run)
 
 
 class NativeFunction:
@@ -124,18 +126,28 @@ class NativeFunction:
                              f"got {len(ins)} and {len(outs)}")
         for i, (a, n) in enumerate(zip(ins, self.nnz_in)):
             _check_array(a, n, f"input {i} of {self.name}", writable=False)
-            ws.arg[i] = a.ctypes.data
         for i, (o, n) in enumerate(zip(outs, self.nnz_out)):
             _check_array(o, n, f"output {i} of {self.name}", writable=True)
-            ws.res[i] = o.ctypes.data
-        mem = self._checkout() if self._checkout is not None else 0
-        if mem < 0:
-            raise RuntimeError(f"{self.name}_checkout found no free memory object (status {mem})")
+        # the C call releases the GIL: a workspace shared by two calls in flight would have its
+        # pointers and work vector overwritten mid-call, so a busy one is refused, never shared
+        if not ws.busy.acquire(blocking=False):
+            raise RuntimeError(f"this workspace of {self.name} is in use by another call; give each "
+                               "concurrent call its own (NativeFunction.workspace())")
         try:
-            status = self._eval(ws.arg, ws.res, ws.iw.ctypes.data, ws.w.ctypes.data, mem)
+            for i, a in enumerate(ins):
+                ws.arg[i] = a.ctypes.data
+            for i, o in enumerate(outs):
+                ws.res[i] = o.ctypes.data
+            mem = self._checkout() if self._checkout is not None else 0
+            if mem < 0:
+                raise RuntimeError(f"{self.name}_checkout found no free memory object (status {mem})")
+            try:
+                status = self._eval(ws.arg, ws.res, ws.iw.ctypes.data, ws.w.ctypes.data, mem)
+            finally:
+                if self._release is not None:
+                    self._release(mem)
         finally:
-            if self._release is not None:
-                self._release(mem)
+            ws.busy.release()
         if status:
             raise RuntimeError(f"the generated function {self.name} failed (status {status})")
 
