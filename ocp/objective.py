@@ -65,8 +65,8 @@ class ParameterLayout:
     def smoothness(self) -> int:
         """Index of β, the weight of the control forces' change between steps.
 
-        Read only by graphs of problems built with ``smoothness`` > 0; a graph built at
-        β = 0 has no such term (and a smaller work vector), whatever p holds here.
+        Read by graphs of problems built with ``smoothness`` > 0; a graph built at β = 0
+        has no such term (and a smaller work vector) and gives NaN for a p with β ≠ 0 here.
         """
         return self.n_state + 1
 
@@ -217,6 +217,8 @@ def objective_of_states(problem, Q_all, u, p, forces=None):
     effort = problem.controls.effort(u, problem.n_steps, model.n_particles, model.dim)
     if problem.smoothness > 0:
         roughness = control_roughness(control_forces(problem, u) if forces is None else forces)
-    else:       # β = 0: no term, so its three u-sized work-vector slots (1.5 T) are not in the graph
-        roughness = 0.0
-    return objective(Q_all, effort, p, problem.layout, problem.keyframes, model, roughness)
+        return objective(Q_all, effort, p, problem.layout, problem.keyframes, model, roughness)
+    # β = 0: no term, so its three u-sized work-vector slots (1.5 T) are not in the graph. A p
+    # with β ≠ 0 would be silently wrong here, so φ (and with it ∇φ) is NaN for one.
+    phi = objective(Q_all, effort, p, problem.layout, problem.keyframes, model, 0.0)
+    return phi * ca.if_else(p[problem.layout.smoothness] == 0, 1.0, np.nan)

@@ -198,6 +198,7 @@ class KeyframeProblem:
         self.layout = ParameterLayout(model.n_state, tuple(t.size for t in targets))
         self.parameters = self.layout.pack(pack_state(self.x0, self.v0), self.alpha,
                                            [kf.weight for kf in keyframes], targets, self.smoothness)
+        self.parameters.setflags(write=False)    # p follows the problem: change it with replace(...)
         self.exogenous = _exogenous_forces(model, self.n_steps, self.dt)
         _warn_if_unstable(model, self.dt)
         self.checkpoints, self.memory_budget = checkpoint_setting(checkpoints, memory_budget, self.n_steps)

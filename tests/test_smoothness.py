@@ -183,6 +183,13 @@ def test_zero_smoothness_leaves_the_term_out_of_the_graph():
     f_p, df_p = (np.asarray(a).ravel() for a in g_plain(u.ravel(), p0))
     assert f_p[0] == pytest.approx(f_r[0], rel=1e-14)
     np.testing.assert_allclose(df_p, df_r, rtol=1e-13, atol=1e-15 * np.max(np.abs(df_r)))
+    # the β = 0 graph handed a p with β ≠ 0 is NaN, never a silently wrong φ; p itself is read-only
+    p1 = plain.parameters.copy()
+    p1[plain.layout.smoothness] = BETA
+    f1, df1 = (np.asarray(a).ravel() for a in g_plain(u.ravel(), p1))
+    assert np.isnan(f1[0]) and np.isnan(df1).all()
+    with pytest.raises(ValueError, match="read-only"):
+        plain.parameters[plain.layout.smoothness] = BETA
 
 
 # ---------------------------------------------------------------------------- validation

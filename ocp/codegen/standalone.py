@@ -117,7 +117,9 @@ def _readme(problem: KeyframeProblem, name: str) -> str:
     L = problem.layout
     rows = [f"| q_0 = [x_0; v_0] | {L.q0.start} | {L.n_state} |",
             f"| α | {L.alpha} | 1 |",
-            f"| β (smoothness) | {L.smoothness} | 1 |",
+            f"| β (smoothness) | {L.smoothness} | 1 |" if problem.smoothness > 0 else
+            f"| β (smoothness: compiled out, this problem has β = 0; φ is NaN for β ≠ 0, export a problem "
+            f"with β > 0 to vary it) | {L.smoothness} | 1 |",
             f"| weights w_1…w_K | {L.weights.start} | {L.n_keyframes} |"]
     for k, kf in enumerate(problem.keyframes):
         s = L.target(k)
