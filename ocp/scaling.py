@@ -194,8 +194,18 @@ def scaled_functions(functions, s: np.ndarray, inline: bool):
     def call(fn):
         return fn.call([S * u, p], inline, False)
     (Q,), (phi,), (f, g) = call(functions.simulate), call(functions.objective), call(functions.objective_gradient)
+    info = functions.compile_info
+    wrapped = ("simulate", "objective", "objective_gradient")
+    if info is not None and any(name in wrapped for name in getattr(info, "direct_calls", ())):
+        # the wrappers are CasADi Functions of ũ around the compiled ones: they go through
+        # Function.buffer, so only keyframe_errors stays a direct call of the generated C
+        info = dataclasses.replace(
+            info, direct_calls=tuple(n for n in info.direct_calls if n not in wrapped),
+            direct_call_reason="; ".join(filter(None, [info.direct_call_reason, (
+                "control_scale: simulate, objective and objective_gradient are wrapped as Functions of "
+                "the scaled controls and called through Function.buffer")])))
     return dataclasses.replace(
-        functions,
+        functions, compile_info=info,
         simulate=ca.Function("simulate", [u, p], [Q], ["u", "p"], ["Q"]),
         objective=ca.Function("objective", [u, p], [phi], ["u", "p"], ["phi"]),
         objective_gradient=ca.Function("objective_gradient", [u, p], [f, S * g], ["u", "p"], ["phi", "grad"]))

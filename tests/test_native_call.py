@@ -330,3 +330,24 @@ def test_codegen_exports_the_record_fields():
     info = codegen.CompileInfo(compiled=False)
     assert info.direct_calls == () and info.direct_call_reason == "" and info.native == {}
     assert "native" not in repr(info)
+
+
+def test_a_pickled_compiled_problem_keeps_its_direct_calls(cache_dir):
+    import pickle
+    c = helpers.cloth(n=4, n_steps=20).compile(cache_dir=cache_dir)
+    back = pickle.loads(pickle.dumps(c))
+    assert back.compile_info.direct_calls == c.compile_info.direct_calls
+    assert back._call("objective_gradient").direct
+    u = _controls(c, 3)
+    f0, g0 = c.objective_and_gradient(u)
+    f1, g1 = back.objective_and_gradient(u)
+    assert f1 == f0 and np.array_equal(g1, g0)
+
+
+def test_scaled_controls_report_which_calls_stay_direct(cache_dir):
+    c = helpers.cloth(n=4, n_steps=20).replace(control_scale="mass").compile(cache_dir=cache_dir)
+    assert set(c.compile_info.direct_calls) == set(ProblemFunctions.NAMES)
+    view = c.scaled()
+    assert view.compile_info.direct_calls == ("keyframe_errors",)
+    assert "control_scale" in view.compile_info.direct_call_reason
+    assert not view._call("objective_gradient").direct and view._call("keyframe_errors").direct

@@ -110,6 +110,14 @@ class NativeFunction:
         if decref is not None:
             weakref.finalize(self, decref)
 
+    def __reduce__(self):
+        """Pickled as what it was bound from; unpickling binds the same library again (with the
+        same checks), so a pickled compiled problem keeps its direct calls."""
+        library, prefix = getattr(self, "_origin", (None, None))
+        if library is None:
+            raise TypeError(f"the direct caller of {self.name} was not made by bind() and cannot be pickled")
+        return _rebind, (library, self.name, self.fn, prefix)
+
     def workspace(self) -> Workspace:
         """A fresh :class:`Workspace` of this function's sizes (w mapped, not touched)."""
         return Workspace(self.sz_arg, self.sz_res, self.sz_iw, self.sz_w)
@@ -234,11 +242,21 @@ def bind(library: Path | str, name: str, fn: ca.Function,
     """
     try:
         lib = ctypes.CDLL(str(library))
-        return NativeFunction(lib, name, fn, _check(lib, name, fn, prefix)), ""
+        found = NativeFunction(lib, name, fn, _check(lib, name, fn, prefix))
+        found._origin = (str(library), prefix)
+        return found, ""
     except _Mismatch as exc:
         return None, str(exc)
     except OSError as exc:
         return None, f"the library cannot be opened by ctypes ({exc})"
+
+
+def _rebind(library: str, name: str, fn: ca.Function, prefix: str) -> NativeFunction:
+    """:func:`bind` for unpickling: the caller, or a RuntimeError saying why it cannot be bound."""
+    found, reason = bind(library, name, fn, prefix)
+    if found is None:
+        raise RuntimeError(f"cannot bind {name} of {library} again: {reason}")
+    return found
 
 
 def bind_all(library: Path | str, functions: dict[str, ca.Function],
