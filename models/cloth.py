@@ -248,7 +248,8 @@ class Cloth:
         :meth:`condition_estimate` (:func:`models.cloth_implicit.iteration_count`)."""
         if self.cg_iterations is not None:
             return self.cg_iterations
-        return cloth_implicit.iteration_count(self.condition_estimate(dt), self.cg_tolerance, dt)
+        return cloth_implicit.iteration_count(self.condition_estimate(dt), self.cg_tolerance, dt,
+                                              clamped=self.compression == "clamped")
 
     def linear_residuals(self, q, forces, dt: float, warn: bool = True) -> np.ndarray:
         """(n_steps,) residuals ‖b − A Δv‖/‖b‖ of a rollout's implicit steps, q (n_steps+1, n_state)
@@ -262,7 +263,7 @@ class Cloth:
             sys = self._residual_systems[dt] = implicit_system(self._forces.linearize, self.masses, self.dim, dt,
                                                                self.pinned)
         return cloth_implicit.step_residuals(sys, q, forces, self.cg_tolerance if warn and self.linear_solver == "cg"
-                                             else None)
+                                             else None, clamped=self.compression == "clamped")
 
     @cached_property
     def _residual_systems(self) -> dict:

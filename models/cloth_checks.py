@@ -92,7 +92,11 @@ def validate_options(cloth, n: int) -> None:
     _choice("integrator", cloth.integrator, INTEGRATORS)
     _choice("linear_solver", cloth.linear_solver, LINEAR_SOLVERS)
     _choice("preconditioner", cloth.preconditioner, linear_solve.PRECONDITIONERS)
-    springs.check_compression(cloth.compression)
+    _set(cloth, "compression", str(springs.check_compression(cloth.compression)))
+    if cloth.compression == "clamped" and cloth.integrator != "implicit_euler":
+        raise ValueError(f"compression='clamped' changes the implicit step's Jacobian only; with "
+                         f"integrator={cloth.integrator!r} it would do nothing: use integrator='implicit_euler' "
+                         "or drop compression")
     _set(cloth, "cg_tolerance", _checks.real("cg_tolerance", cloth.cg_tolerance, positive=True))
     if cloth.cg_iterations is not None:
         _set(cloth, "cg_iterations", _checks.integer("cg_iterations", cloth.cg_iterations, minimum=1))

@@ -202,21 +202,23 @@ class ClothBlocks:
         return gx, gv
 
 
-def iteration_count(kappa: float, rtol: float, dt: float) -> int:
+def iteration_count(kappa: float, rtol: float, dt: float, clamped: bool = False) -> int:
     """CG iterations for relative residual ``rtol`` at condition estimate κ
     (:func:`models.linear_solve.cg_iterations`); a RuntimeWarning above
-    :data:`models.linear_solve.MAX_CG_ITERATIONS`, where a direct solve may be cheaper."""
+    :data:`models.linear_solve.MAX_CG_ITERATIONS`, where a direct solve may be cheaper
+    (``clamped``: the cloth already has compression="clamped", so the warning does not advise it)."""
     n = linear_solve.cg_iterations(kappa, rtol)
     if n > linear_solve.MAX_CG_ITERATIONS:
+        advice = "" if clamped else \
+            " (and compression='clamped' if springs are compressed: the exact matrix may be indefinite)"
         warnings.warn(f"the implicit system is stiff (condition estimate {kappa:.3g} at dt={dt:g} s): CG needs "
                       f"{n} iterations per solve for cg_tolerance={rtol:g}, where a direct solve may be cheaper "
-                      "(for cloth up to about 30×30). Use linear_solver='ldl', a smaller dt, or set cg_iterations "
-                      "(and compression='clamped' if springs are compressed: the exact matrix may be indefinite)",
-                      RuntimeWarning, stacklevel=4)
+                      "(for cloth up to about 30×30). Use linear_solver='ldl', a smaller dt, or set cg_iterations"
+                      + advice, RuntimeWarning, stacklevel=4)
     return n
 
 
-def step_residuals(system, q, forces, tol: float | None) -> np.ndarray:
+def step_residuals(system, q, forces, tol: float | None, clamped: bool = False) -> np.ndarray:
     """(N,) ‖b − A Δv‖/‖b‖ of every step (:attr:`models.integrators.ImplicitSystem.residual`).
 
     q : (N+1, n_state) states.  forces : (N, nd) applied forces u_n [N].
@@ -231,10 +233,10 @@ def step_residuals(system, q, forces, tol: float | None) -> np.ndarray:
     r = np.asarray(system.residual.map(u.shape[0])(q[:-1].T, u.T, q[1:].T)).ravel()
     if tol is not None and r.size and r.max() > tol:
         worst = int(np.argmax(r))
+        advice = "" if clamped else ("; if CG diverges on compressed springs (light particles, long steps), "
+                                     "compression='clamped' keeps the matrix positive definite")
         warnings.warn(f"the CG solve of step {worst} reached a relative residual {r[worst]:.2e} > "
                       f"cg_tolerance={tol:g} ({int(np.sum(r > tol))} of {r.size} steps miss it). Raise "
-                      "cg_iterations, use a smaller dt, preconditioner='block_jacobi' or linear_solver='ldl'; if CG "
-                      "diverges on compressed springs (light particles, long steps), compression='clamped' keeps "
-                      "the matrix positive definite",
-                      RuntimeWarning, stacklevel=3)
+                      "cg_iterations, use a smaller dt, preconditioner='block_jacobi' or linear_solver='ldl'"
+                      + advice, RuntimeWarning, stacklevel=3)
     return r

@@ -57,6 +57,9 @@ def test_the_default_is_exact_and_bad_values_name_the_field():
         light_cloth(3, "clamp")
     with pytest.raises(TypeError, match="compression must be a string"):
         light_cloth(3, True)
+    with pytest.raises(ValueError, match="compression='clamped' changes the implicit step's Jacobian only"):
+        light_cloth(3, "clamped", integrator="symplectic_euler")
+    assert type(light_cloth(3, np.str_("clamped")).compression) is str
 
 
 def test_the_force_is_unchanged_and_only_the_jacobian_is_clamped():
