@@ -10,7 +10,6 @@ solvers through :data:`SOLVERS`.
 from __future__ import annotations
 
 import abc
-import contextlib
 import dataclasses
 import functools
 import warnings
@@ -59,8 +58,7 @@ class StopRecord:
     status: Status | None = None
 
 
-@contextlib.contextmanager
-def stopping_status():
+class stopping_status:  # noqa: N801 (used as a function: ``with stopping_status() as stop``)
     """Turn a :class:`StopSolve` or a KeyboardInterrupt inside the block into a status.
 
     ::
@@ -72,18 +70,24 @@ def stopping_status():
     A Ctrl-C that lands inside a CasADi call (e.g. in a progress callback that
     CasADi calls) surfaces as a SystemError ("… returned a result with an
     exception set") whose cause is the KeyboardInterrupt: it counts as one.
+    A class rather than a generator: a Ctrl-C on entering cannot leave it half set up.
     """
-    record = StopRecord()
-    try:
-        yield record
-    except StopSolve as stop:
-        record.status = stop.status
-    except KeyboardInterrupt:
-        record.status = Status.INTERRUPTED
-    except SystemError as exc:
-        if not isinstance(exc.__cause__, KeyboardInterrupt):
-            raise
-        record.status = Status.INTERRUPTED
+
+    def __enter__(self) -> StopRecord:
+        self.record = StopRecord()
+        return self.record
+
+    def __exit__(self, kind, exc, traceback) -> bool:
+        if kind is None:
+            return False
+        if issubclass(kind, StopSolve):
+            self.record.status = exc.status
+        elif issubclass(kind, KeyboardInterrupt) or (
+                issubclass(kind, SystemError) and isinstance(exc.__cause__, KeyboardInterrupt)):
+            self.record.status = Status.INTERRUPTED
+        else:
+            return False
+        return True
 
 
 def renamed_field(old: str, new: str):
