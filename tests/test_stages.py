@@ -169,3 +169,16 @@ def test_keyframe_run_solves_the_stages_then_the_problem(tmp_path):
     expected = ocp.solve(s.problem, s.solver(), u0=u0)
     np.testing.assert_array_equal(result.u, expected.u)                  # the command line = the Python API
     assert result.objective == expected.objective
+
+
+@pytest.mark.parametrize("key, value", [("cg_tolerance", "-1.0"), ("compression", '"bad"'),
+                                        ("preconditioner", '"bad"')])
+def test_a_bad_stage_model_key_names_the_stage_line(key, value):
+    """A key set in [stages.model] is reported at its own line, not at the top-level [model]'s."""
+    stage = f'n_steps = 5\nmax_iter = 5\n\n[stages.model]\n{key} = {value}\n'
+    text = CLOTH.replace('n_steps = 5\nmax_iter = 5\n', stage)
+    if key == "cg_tolerance":       # also in the top-level table: the two lines differ
+        text = text.replace('integrator = "implicit_euler"\n', 'integrator = "implicit_euler"\ncg_tolerance = 1e-10\n')
+    line = 1 + text.splitlines().index(f"{key} = {value}")
+    msg = _error(text, key)
+    assert f"bad.toml, line {line}:" in msg, msg

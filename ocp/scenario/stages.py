@@ -128,10 +128,19 @@ def _at_resolution(ctx, data, table: _Table, problem: KeyframeProblem, build) ->
             changed["n_steps"] = value
         else:
             changed["model"][key] = value
-    if "model" in table:
-        changed["model"].update(table.get("model", kind="table"))
+    stage_model = table.get("model", kind="table") if "model" in table else {}
+    changed["model"].update(stage_model)
     scale = changed.get("n_steps", problem.n_steps) / problem.n_steps
-    return build(changed, scale)
+    # an error in a key the stage set names the stage's line, not the top-level table's
+    saved = dict(ctx.alias)
+    for key in sizes:
+        ctx.alias[(key,) if key == "n_steps" else ("model", key)] = table.path + (key,)
+    for key in stage_model:
+        ctx.alias[("model", key)] = table.path + ("model", key)
+    try:
+        return build(changed, scale)
+    finally:
+        ctx.alias = saved
 
 
 # ---------------------------------------------------------------------------- running them
