@@ -440,6 +440,58 @@ def test_blend_writes_a_scene_that_plays_the_result_in_real_time(tmp_path, solve
     assert [m[0] for m in got["markers"]] == sorted(f"#{k + 1}" for k in range(n_kf))
 
 
+def _signed_distances(obstacle, points):
+    import casadi as ca
+    x = ca.SX.sym("x", 3)
+    phi = ca.Function("phi", [x], [obstacle.signed_distance(x)])
+    return np.array([float(phi(p)) for p in points])
+
+
+def test_blend_obstacles_are_meshes_on_their_surfaces():
+    import models
+    from ocp.cli.blend import obstacle_meshes
+    torus = models.Torus(center=(0.0, 0.0, 0.5), major_radius=0.16, minor_radius=0.05)
+    obstacles = (torus, models.Ground(height=0.0), models.Sphere(center=(1.0, 0.0, 0.3), radius=0.2))
+    x = np.random.default_rng(0).uniform([-0.5, -0.5, 0.0], [0.5, 0.5, 1.0], size=(4, 9, 3))  # (N+1, P, 3)
+    meshes = obstacle_meshes(obstacles, x)
+    assert [m["name"] for m in meshes] == ["obstacle 1 (Torus)", "obstacle 2 (Ground)", "obstacle 3 (Sphere)"]
+    for ob, m in zip(obstacles, meshes):
+        v, f = np.array(m["vertices"]), np.array(m["faces"])
+        assert v.shape[1] == 3 and f.shape[1] == 4 and f.min() == 0 and f.max() == len(v) - 1
+        np.testing.assert_allclose(_signed_distances(ob, v), 0.0, atol=1e-8)   # safe norms: ~2e-9
+    ground = np.array(meshes[1]["vertices"])          # a patch centred on the motion, 0.6 of its size beyond
+    pts = x.reshape(-1, 3)
+    np.testing.assert_allclose(ground[:, :2].mean(axis=0), 0.5 * (pts.min(0) + pts.max(0))[:2])
+    assert np.ptp(ground[:, 0]) == pytest.approx(1.2 * np.max(np.ptp(pts, axis=0)), rel=1e-6)
+    assert obstacle_meshes((), x) == []
+
+
+@pytest.mark.skipif(shutil.which("blender") is None,
+                    reason="Blender is not on PATH (Debian: apt-get install blender)")
+def test_blend_of_the_ring_holds_its_obstacles(tmp_path):
+    import json
+    out = tmp_path / "ring"
+    keyframe("run", SCENARIOS / "cloth_ring.toml", "--smoke", "--out", out, "--no-pictures", "--quiet", cwd=tmp_path,
+             timeout=600)
+    (result,) = out.rglob("result.npz")
+    blend = tmp_path / "ring.blend"
+    proc = keyframe("blend", result, "--out", blend, cwd=tmp_path, timeout=600)
+    assert "2 obstacle(s)" in proc.stdout
+    check = tmp_path / "check.py"
+    check.write_text("import bpy, json, sys\n"
+                     "out = sys.argv[sys.argv.index('--') + 1]\n"
+                     "obs = bpy.data.collections['obstacles'].objects\n"
+                     "json.dump({o.name: [list(v.co) for v in o.data.vertices] for o in obs}, open(out, 'w'))\n")
+    report = tmp_path / "obstacles.json"
+    subprocess.run(["blender", "-b", str(blend), "--factory-startup", "--python-exit-code", "1", "--python",
+                    str(check), "--", str(report)], check=True, capture_output=True, timeout=600)
+    got = json.loads(report.read_text())
+    assert sorted(got) == ["obstacle 1 (Torus)", "obstacle 2 (Ground)"]
+    torus = ocp.load_scenario(SCENARIOS / "cloth_ring.toml").model.obstacles[0]
+    np.testing.assert_allclose(_signed_distances(torus, np.array(got["obstacle 1 (Torus)"])), 0.0, atol=1e-6)
+    assert np.allclose(np.array(got["obstacle 2 (Ground)"])[:, 2], 0.0)
+
+
 def test_blend_without_blender_says_how_to_install_it(tmp_path, solved):
     proc = subprocess.run([sys.executable, "-m", "ocp", "blend", str(solved), "--blender", "no-such-blender"],
                           cwd=tmp_path, env=_env(BLENDER="", PATH="/nonexistent"), capture_output=True, text=True,

@@ -7,7 +7,8 @@ holds the mesh (a cloth's triangles, a flock's points as vertices) at step 0, th
 Mesh Cache modifier, the frame range and fps, and every keyframe target (a
 centre of mass as an empty, target positions as a point cloud, a shape's outline
 as a curve, named "#k target (step n, t s)") with a timeline marker "#k" at its
-frame. Without Blender it says how to install it.
+frame, and the scenario's obstacles as meshes (collection "obstacles"). Without
+Blender it says how to install it.
 """
 
 from __future__ import annotations
@@ -81,11 +82,13 @@ def cmd_blend(args) -> int:
     options = {"fps": args.fps, "start_frame": args.start_frame}
     (pc2,) = export_result(result, "pc2", blend.parent, name=blend.stem, **options)
     plan = export_plan(result, **options)
-    keyframes = _scenario_from_result(result, source).problem.keyframes
+    scenario = _scenario_from_result(result, source)
     job = {"mesh": {"name": name, "vertices": _xyz(result.x[0]).tolist(),
                     "faces": [] if result.faces is None else np.asarray(result.faces).tolist()},
            "pc2": pc2.name, "frame_start": plan.start_frame, "frame_end": plan.last_frame, "fps": plan.fps,
-           "targets": _targets(keyframes, result.dt, plan), "blend": str(blend.resolve())}
+           "targets": _targets(scenario.problem.keyframes, result.dt, plan),
+           "obstacles": obstacle_meshes(getattr(scenario.model, "obstacles", ()), result.x),
+           "blend": str(blend.resolve())}
     job_path = blend.with_suffix(".blend.json")
     job_path.write_text(json.dumps(job))
     script = Path(__file__).with_name("blender_scene.py")
@@ -98,7 +101,7 @@ def cmd_blend(args) -> int:
         raise ValueError(f"Blender failed (exit {proc.returncode}) writing {blend}: {tail}")
     say(f"wrote {blend} in {time.perf_counter() - t:.1f} s (Blender {_version(proc.stdout)}): {name} with "
         f"{len(job['mesh']['vertices'])} vertices, Mesh Cache on {pc2.name}, {len(job['targets'])} keyframe "
-        f"target(s)")
+        f"target(s), {len(job['obstacles'])} obstacle(s)")
     say(plan.describe())
     return 0
 
@@ -107,6 +110,26 @@ def _xyz(x) -> np.ndarray:
     x = np.asarray(x, float)
     out = np.zeros((x.shape[0], 3))
     out[:, :x.shape[1]] = x
+    return out
+
+
+def obstacle_meshes(obstacles, x) -> list[dict]:
+    """The obstacles as JSON meshes for :mod:`.blender_scene`: {"name", "vertices" (R·C, 3) [m],
+    "faces" (F, 4) quads} from each obstacle's surface grid (``models`` ``Obstacle.surface``, as
+    the pictures draw it). x : (N+1, P, dim) the motion [m]; a plane or the ground is a square
+    patch centred on the motion's bounding box, reaching 0.6 of its largest side beyond it."""
+    pts = _xyz(np.asarray(x, float).reshape(-1, np.shape(x)[-1]))
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    center, extent = 0.5 * (lo + hi), 0.6 * float(np.max(hi - lo)) + 1e-9
+    out = []
+    for k, ob in enumerate(obstacles or ()):
+        X, Y, Z = (np.asarray(a, float) for a in ob.surface(extent=extent, center=center))
+        rows, cols = X.shape
+        index = np.arange(rows * cols).reshape(rows, cols)
+        quads = np.stack([index[:-1, :-1], index[:-1, 1:], index[1:, 1:], index[1:, :-1]], axis=-1)
+        out.append({"name": f"obstacle {k + 1} ({type(ob).__name__})",
+                    "vertices": np.stack([X.ravel(), Y.ravel(), Z.ravel()], axis=1).tolist(),
+                    "faces": quads.reshape(-1, 4).tolist()})
     return out
 
 

@@ -9,6 +9,8 @@ job that :mod:`ocp.cli.blend` writes (data, never code):
 * ``targets``: [{"name", "kind" ("point", "points" or "outline"), "points" (M, 3) or
   "segments" (M, 2, 3), "frame"}] keyframe targets, each shown as empties, a point
   cloud or a curve, with a timeline marker at its frame;
+* ``obstacles``: [{"name", "vertices" (V, 3) [m], "faces" (F, 4)}] the scenario's
+  obstacles as static meshes (optional);
 * ``blend``: the .blend to write.
 
 The Mesh Cache modifier keeps Blender's defaults (Frame Start 0, Frame Scale 1,
@@ -45,6 +47,14 @@ def main(job_path: str) -> None:
     for target in job["targets"]:
         _target(targets, target)
         scene.timeline_markers.new(target["name"].split(" ")[0], frame=int(target["frame"]))
+    if job.get("obstacles"):
+        obstacles = bpy.data.collections.new("obstacles")
+        scene.collection.children.link(obstacles)
+        for ob in job["obstacles"]:
+            m = bpy.data.meshes.new(ob["name"])
+            m.from_pydata([tuple(v) for v in ob["vertices"]], [], [tuple(f) for f in ob["faces"]])
+            m.update()
+            obstacles.objects.link(bpy.data.objects.new(ob["name"], m))
     scene.frame_set(scene.frame_start)
     bpy.ops.wm.save_as_mainfile(filepath=str(blend), relative_remap=True)
 
