@@ -65,7 +65,8 @@ from ._files import atomic_write, safe_name
 from .results import Result
 
 __all__ = ["FORMATS", "FramePlan", "frame_steps", "frame_positions", "plan_frames", "sample_motion", "write_pc2",
-           "write_mdd", "write_obj_sequence", "write_npz", "export_plan", "export_result"]
+           "write_mdd", "write_obj_sequence", "write_npz", "export_plan", "export_result",
+           "obstacle_meshes"]
 
 #: The formats :func:`export_result` writes (the CLI's ``export --format`` choices).
 FORMATS = ("pc2", "mdd", "obj", "npz", "usd")
@@ -239,9 +240,29 @@ def write_npz(path, x, v=None, *, dt: float, fps: float, steps_per_frame: int | 
     return Path(path)
 
 
+def obstacle_meshes(obstacles, x) -> list[dict]:
+    """The obstacles as static meshes (for the .blend and USD exports): {"name", "vertices" (R·C, 3) [m],
+    "faces" (F, 4) quads} from each obstacle's surface grid (``models`` ``Obstacle.surface``, as
+    the pictures draw it). x : (N+1, P, dim) the motion [m]; a plane or the ground is a square
+    patch centred on the motion's bounding box, reaching 0.6 of its largest side beyond it."""
+    pts = _xyz(x).reshape(-1, 3)
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    center, extent = 0.5 * (lo + hi), 0.6 * float(np.max(hi - lo)) + 1e-9
+    out = []
+    for k, ob in enumerate(obstacles or ()):
+        X, Y, Z = (np.asarray(a, float) for a in ob.surface(extent=extent, center=center))
+        rows, cols = X.shape
+        index = np.arange(rows * cols).reshape(rows, cols)
+        quads = np.stack([index[:-1, :-1], index[:-1, 1:], index[1:, 1:], index[1:, :-1]], axis=-1)
+        out.append({"name": f"obstacle {k + 1} ({type(ob).__name__})",
+                    "vertices": np.stack([X.ravel(), Y.ravel(), Z.ravel()], axis=1).tolist(),
+                    "faces": quads.reshape(-1, 4).tolist()})
+    return out
+
+
 def export_result(result: Result, format: str, out, *, fps: float | None = None,
                   steps_per_frame: int | None = None, start_frame: float | None = None,
-                  name: str | None = None, up: str = "y") -> list[Path]:
+                  name: str | None = None, up: str = "y", obstacles=()) -> list[Path]:
     """Export a :class:`ocp.results.Result` in ``format`` (one of :data:`FORMATS`) into folder ``out``.
 
     fps : default the scenario's ``[output]`` fps. The motion plays in real time
@@ -249,6 +270,8 @@ def export_result(result: Result, format: str, out, *, fps: float | None = None,
         ``steps_per_frame`` is for its pictures and is not used here).
     start_frame : scene frame of step 0 (default the scenario's, else 1).
     up : the up axis of OBJ files ("y", Blender's import default, or "z").
+    obstacles : the scenario's obstacles (``models`` obstacles); "usd" writes them as static
+        meshes under /Root/obstacles (:func:`obstacle_meshes`), the other formats hold the motion only.
     name : file stem; default the scenario name. Either is sanitised (:func:`ocp._files.safe_name`:
         no separators, no "..", nothing absolute), so every file lands inside ``out``.
         Returns the written paths; :func:`export_plan` gives the frames they hold.
@@ -268,7 +291,7 @@ def export_result(result: Result, format: str, out, *, fps: float | None = None,
     if format == "usd":
         from .usd import write_usd  # optional dependency (usd-core)
         return [write_usd(out / f"{name}.usd", pos, fps=plan.fps, start_frame=plan.start_frame, name=name,
-                          faces=result.faces)]
+                          faces=result.faces, obstacles=obstacle_meshes(obstacles, result.x))]
     padded = np.concatenate([np.repeat(pos[:1], plan.start_frame, axis=0), pos])  # Blender: frame F is sample F
     if format == "pc2":
         return [write_pc2(out / f"{name}.pc2", padded, start_frame=0.0)]

@@ -33,11 +33,13 @@ def usd_available() -> bool:
 
 
 def write_usd(path, positions, *, fps: float, start_frame: int = 1, faces=None, name: str = "particles",
-              width: float | None = None) -> Path:
+              width: float | None = None, obstacles=()) -> Path:
     """Write (S, P, 3) positions [m] as a USD stage (.usd, .usda or .usdc by suffix); returns the path.
 
     faces : (F, 3) 0-based triangles of a cloth, or None for points.
     width : point diameter [m] of a flock (default 2 % of the motion's extent).
+    obstacles : static meshes {"name", "vertices" (V, 3) [m], "faces" (F, k)} written under
+        /Root/obstacles (:func:`ocp.export.obstacle_meshes` makes them from a model's obstacles).
     """
     try:
         from pxr import Gf, Sdf, Usd, UsdGeom, Vt
@@ -79,6 +81,18 @@ def write_usd(path, positions, *, fps: float, start_frame: int = 1, faces=None, 
             points.Set(Vt.Vec3fArray.FromNumpy(frame), t)
             lo, hi = frame.min(axis=0), frame.max(axis=0)
             extent_attr.Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]), t)
+        if obstacles:
+            UsdGeom.Scope.Define(stage, "/Root/obstacles")
+            for ob in obstacles:
+                faces_ob = np.asarray(ob["faces"], dtype=np.int64)
+                verts = np.asarray(ob["vertices"], dtype=np.float32)
+                mesh = UsdGeom.Mesh.Define(stage, Sdf.Path("/Root/obstacles").AppendChild(_identifier(ob["name"])))
+                mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(verts))
+                mesh.CreateFaceVertexCountsAttr(Vt.IntArray([int(faces_ob.shape[1])] * len(faces_ob)))
+                mesh.CreateFaceVertexIndicesAttr(Vt.IntArray([int(i) for i in faces_ob.ravel()]))
+                mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+                mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, verts.min(axis=0))),
+                                                     Gf.Vec3f(*map(float, verts.max(axis=0)))]))
         try:
             stage.GetRootLayer().Save()
             del stage

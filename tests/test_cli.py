@@ -440,6 +440,25 @@ def test_blend_writes_a_scene_that_plays_the_result_in_real_time(tmp_path, solve
     assert [m[0] for m in got["markers"]] == sorted(f"#{k + 1}" for k in range(n_kf))
 
 
+@pytest.fixture(scope="module")
+def ring_solved(tmp_path_factory):
+    """One smoke solve of cloth_ring (a torus and the ground), for the exports of obstacles."""
+    out = tmp_path_factory.mktemp("ring")
+    keyframe("run", SCENARIOS / "cloth_ring.toml", "--smoke", "--out", out, "--no-pictures", "--quiet", cwd=out,
+             timeout=600)
+    (result,) = out.rglob("result.npz")
+    return result
+
+
+def test_usd_export_of_the_ring_holds_its_obstacles(tmp_path, ring_solved):
+    from pxr import Usd
+    keyframe("export", ring_solved, "--format", "usd", "--out", tmp_path, cwd=tmp_path)
+    (usd,) = tmp_path.glob("*.usd")
+    stage = Usd.Stage.Open(str(usd))                    # kept: its prims expire with it
+    names = [p.GetName() for p in stage.GetPrimAtPath("/Root/obstacles").GetChildren()]
+    assert names == ["obstacle_1__Torus_", "obstacle_2__Ground_"]
+
+
 def _signed_distances(obstacle, points):
     import casadi as ca
     x = ca.SX.sym("x", 3)
@@ -468,12 +487,9 @@ def test_blend_obstacles_are_meshes_on_their_surfaces():
 
 @pytest.mark.skipif(shutil.which("blender") is None,
                     reason="Blender is not on PATH (Debian: apt-get install blender)")
-def test_blend_of_the_ring_holds_its_obstacles(tmp_path):
+def test_blend_of_the_ring_holds_its_obstacles(tmp_path, ring_solved):
     import json
-    out = tmp_path / "ring"
-    keyframe("run", SCENARIOS / "cloth_ring.toml", "--smoke", "--out", out, "--no-pictures", "--quiet", cwd=tmp_path,
-             timeout=600)
-    (result,) = out.rglob("result.npz")
+    result = ring_solved
     blend = tmp_path / "ring.blend"
     proc = keyframe("blend", result, "--out", blend, cwd=tmp_path, timeout=600)
     assert "2 obstacle(s)" in proc.stdout

@@ -273,3 +273,28 @@ def test_usd_reads_back_with_pxr(tmp_path, which, cloth_result, flock_result):
     else:
         widths = np.array(geom.GetWidthsAttr().Get())
         assert widths.shape == (result.x.shape[1],) and np.all(widths > 0)
+
+
+def test_usd_holds_the_obstacles_as_static_meshes(tmp_path, cloth_result):
+    import casadi as ca
+    from pxr import Usd, UsdGeom
+
+    import models
+    torus = models.Torus(center=(0.5, 0.0, 0.4), major_radius=0.2, minor_radius=0.05)
+    obstacles = (torus, models.Ground(height=-0.1))
+    (path,) = ocp.export_result(cloth_result, "usd", tmp_path, fps=100, obstacles=obstacles)
+    stage = Usd.Stage.Open(str(path))
+    children = [p.GetName() for p in stage.GetPrimAtPath("/Root/obstacles").GetChildren()]
+    assert children == ["obstacle_1__Torus_", "obstacle_2__Ground_"]
+    ring = UsdGeom.Mesh(stage.GetPrimAtPath("/Root/obstacles/obstacle_1__Torus_"))
+    pts = np.array(ring.GetPointsAttr().Get(), dtype=float)
+    x = ca.SX.sym("x", 3)
+    phi = ca.Function("phi", [x], [torus.signed_distance(x)])
+    assert np.max(np.abs([float(phi(p)) for p in pts])) < 1e-6          # float32 points on the torus
+    counts = np.array(ring.GetFaceVertexCountsAttr().Get())
+    assert np.all(counts == 4) and len(ring.GetFaceVertexIndicesAttr().Get()) == 4 * counts.size
+    ground = np.array(UsdGeom.Mesh(stage.GetPrimAtPath("/Root/obstacles/obstacle_2__Ground_")).GetPointsAttr().Get())
+    assert np.allclose(ground[:, 2], -0.1)
+    # the motion is unchanged, and without obstacles there is no obstacles scope
+    (plain,) = ocp.export_result(cloth_result, "usd", tmp_path / "plain", fps=100)
+    assert not Usd.Stage.Open(str(plain)).GetPrimAtPath("/Root/obstacles").IsValid()

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .._files import safe_name
-from ..export import export_plan, export_result
+from ..export import export_plan, export_result, obstacle_meshes
 from ..keyframes import CenterOfMassKeyframe, StateKeyframe
 from ..plotting import keyframe_label
 from ..plotting.draw import union_outline
@@ -110,26 +110,6 @@ def _xyz(x) -> np.ndarray:
     x = np.asarray(x, float)
     out = np.zeros((x.shape[0], 3))
     out[:, :x.shape[1]] = x
-    return out
-
-
-def obstacle_meshes(obstacles, x) -> list[dict]:
-    """The obstacles as JSON meshes for :mod:`.blender_scene`: {"name", "vertices" (R·C, 3) [m],
-    "faces" (F, 4) quads} from each obstacle's surface grid (``models`` ``Obstacle.surface``, as
-    the pictures draw it). x : (N+1, P, dim) the motion [m]; a plane or the ground is a square
-    patch centred on the motion's bounding box, reaching 0.6 of its largest side beyond it."""
-    pts = _xyz(np.asarray(x, float).reshape(-1, np.shape(x)[-1]))
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    center, extent = 0.5 * (lo + hi), 0.6 * float(np.max(hi - lo)) + 1e-9
-    out = []
-    for k, ob in enumerate(obstacles or ()):
-        X, Y, Z = (np.asarray(a, float) for a in ob.surface(extent=extent, center=center))
-        rows, cols = X.shape
-        index = np.arange(rows * cols).reshape(rows, cols)
-        quads = np.stack([index[:-1, :-1], index[:-1, 1:], index[1:, 1:], index[1:, :-1]], axis=-1)
-        out.append({"name": f"obstacle {k + 1} ({type(ob).__name__})",
-                    "vertices": np.stack([X.ravel(), Y.ravel(), Z.ravel()], axis=1).tolist(),
-                    "faces": quads.reshape(-1, 4).tolist()})
     return out
 
 

@@ -159,7 +159,10 @@ def cmd_export(args) -> int:
     base = source if source.is_dir() else source.parent
     out = Path(args.out) if args.out else base / "export"
     options = {"fps": args.fps, "steps_per_frame": args.steps_per_frame, "start_frame": args.start_frame}
-    paths = export_result(result, args.format, out, up=args.up, **options)
+    obstacles = ()
+    if args.format == "usd" and isinstance((result.scenario or {}).get("text"), str):
+        obstacles = getattr(_scenario_from_result(result, source).model, "obstacles", ())
+    paths = export_result(result, args.format, out, up=args.up, obstacles=obstacles, **options)
     if len(paths) == 1:
         say(f"wrote {paths[0]}")
     else:
