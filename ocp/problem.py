@@ -101,7 +101,8 @@ class KeyframeProblem:
     alpha : α >= 0, the weight of the control effort.
     smoothness : β >= 0, the weight of the change of the control forces between
         steps, ½ β Σ_n ‖C_{n+1} u − C_n u‖² (default 0, off; see :mod:`ocp.objective`).
-        A parameter in p like α: changing it never rebuilds or recompiles.
+        A parameter in p like α: one β > 0 for another never rebuilds or recompiles;
+        β = 0 builds a leaner graph without the term.
     u_bounds : None or (lower, upper), each a scalar or an array broadcast to
         the shape of u (use ±inf for no bound); used by both solvers.
     controls : the control map C (default :class:`ocp.PerParticleForces`).

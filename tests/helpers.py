@@ -53,6 +53,11 @@ def central_difference(fun, u, h=FD_STEP):
     return g
 
 
+def directional_difference(fun, u, d, h=FD_STEP):
+    """Central finite difference of a scalar function along d: (f(u + h d) − f(u − h d)) / 2h ≈ ∇fᵀd."""
+    return (fun(u + h * d) - fun(u - h * d)) / (2 * h)
+
+
 def quadratic_optimum(problem):
     """u* = −H⁻¹ g of a quadratic φ at u = 0 (exact for linear dynamics and a linear control map)."""
     u, p = ca.MX.sym("u", problem.n_controls), ca.MX.sym("p", problem.layout.size)

@@ -12,6 +12,7 @@ import warnings
 from pathlib import Path
 
 import casadi as ca
+import helpers
 import numpy as np
 import pytest
 from conftest import load_example
@@ -322,7 +323,7 @@ def test_gradient_matches_central_differences_in_contact(integrator, solver):
     _, g = problem.objective_and_gradient(u)
     for _ in range(3):
         d = rng.normal(size=problem.n_controls)
-        fd = (problem.objective(u + FD_STEP * d) - problem.objective(u - FD_STEP * d)) / (2 * FD_STEP)
+        fd = helpers.directional_difference(problem.objective, u, d, FD_STEP)
         assert abs(fd - g @ d) <= FD_RTOL * abs(g @ d)
 
 

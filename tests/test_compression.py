@@ -14,6 +14,7 @@ import warnings
 from pathlib import Path
 
 import casadi as ca
+import helpers
 import numpy as np
 import pytest
 import scipy.sparse as sps
@@ -153,7 +154,7 @@ def test_gradient_with_the_clamp_matches_central_differences(start):
     _, g = problem.objective_and_gradient(u)
     for _ in range(3):
         d = rng.normal(size=problem.n_controls)
-        fd = (problem.objective(u + FD_STEP * d) - problem.objective(u - FD_STEP * d)) / (2 * FD_STEP)
+        fd = helpers.directional_difference(problem.objective, u, d, FD_STEP)
         assert abs(fd - g @ d) <= FD_RTOL * abs(g @ d)
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import warnings
 
 import casadi as ca
+import helpers
 import numpy as np
 import pytest
 
@@ -144,7 +145,7 @@ def test_cg_gradient_matches_central_differences_in_contact(n):
     _, g = problem.objective_and_gradient(u)
     for _ in range(3):
         d = rng.normal(size=problem.n_controls)
-        fd = (problem.objective(u + FD_STEP * d) - problem.objective(u - FD_STEP * d)) / (2 * FD_STEP)
+        fd = helpers.directional_difference(problem.objective, u, d, FD_STEP)
         assert abs(fd - g @ d) <= FD_RTOL * abs(g @ d)
 
 

@@ -93,8 +93,10 @@ class NativeFunction:
     :class:`Workspace` (``BufferedFunction`` in ``ocp/_buffers.py`` sees to that).
     """
 
-    def __init__(self, lib: ctypes.CDLL, name: str, fn: ca.Function, sizes: tuple[int, int, int, int]):
+    def __init__(self, lib: ctypes.CDLL, name: str, fn: ca.Function, sizes: tuple[int, int, int, int],
+                 origin: tuple[str, str]):
         self.fn, self.name, self._lib = fn, name, lib
+        self._origin = origin                    # (library path, helper-symbol prefix): what bind() read
         self.nnz_in = [fn.nnz_in(i) for i in range(fn.n_in())]
         self.nnz_out = [fn.nnz_out(i) for i in range(fn.n_out())]
         self.sz_arg, self.sz_res, self.sz_iw, self.sz_w = sizes
@@ -113,9 +115,7 @@ class NativeFunction:
     def __reduce__(self):
         """Pickled as what it was bound from; unpickling binds the same library again (with the
         same checks), so a pickled compiled problem keeps its direct calls."""
-        library, prefix = getattr(self, "_origin", (None, None))
-        if library is None:
-            raise TypeError(f"the direct caller of {self.name} was not made by bind() and cannot be pickled")
+        library, prefix = self._origin
         return _rebind, (library, self.name, self.fn, prefix)
 
     def workspace(self) -> Workspace:
@@ -242,9 +242,7 @@ def bind(library: Path | str, name: str, fn: ca.Function,
     """
     try:
         lib = ctypes.CDLL(str(library))
-        found = NativeFunction(lib, name, fn, _check(lib, name, fn, prefix))
-        found._origin = (str(library), prefix)
-        return found, ""
+        return NativeFunction(lib, name, fn, _check(lib, name, fn, prefix), (str(library), prefix)), ""
     except _Mismatch as exc:
         return None, str(exc)
     except OSError as exc:

@@ -49,7 +49,7 @@ from .. import _checks
 from ..solution import Solution, Status
 from .base import AbstractSolver, renamed_field, stopping_status
 from .lbfgs_memory import Memory, workspace
-from .lbfgs_passes import GradientPool, finite_slope
+from .lbfgs_passes import GradientPool
 from .line_search import MAX_LINE_SEARCH, LineSearch
 from .tracking import Tracker
 
@@ -281,7 +281,7 @@ def minimise_lean(tracker, u0: np.ndarray, f0: float, g0: np.ndarray, *, history
         t1 = 1.0 if memory.gamma is not None else 1.0 / math.sqrt(-slope0)
         search = LineSearch(tracker.evaluate, x, d, f, slope0, budget, x_next, trial_step=trial_step,
                             g0=g, gradients=gradients, in_use=in_use, release=tracker.release,
-                            slope_of=lambda g_new, t: finite_slope(g_new, d))
+                            slope_tests_gradient=True)
         step, f_new, g_new, kind = search.search(t1)
         if kind == "roundoff":
             return Status.CONVERGED, _ROUNDOFF_MESSAGE, iterations

@@ -21,6 +21,8 @@ from typing import NamedTuple
 import numpy as np
 from scipy.linalg import blas
 
+from .lbfgs_passes import finite_slope
+
 __all__ = ["C1", "C2", "MAX_LINE_SEARCH", "LineSearch"]
 
 C1 = 1e-4              # sufficient decrease (Armijo) constant, N&W eq. 3.7a
@@ -83,17 +85,16 @@ class LineSearch:
     release : ``release(trial)``, called before the trial buffer is overwritten; given, the
         evaluations lend the buffer (``borrowed=True``: the tracker keeps a best point by
         reference until it is released, instead of copying it). None: no lending.
-    slope_of : ``slope_of(∇φ, t) -> line'(t)``, the slope, used also as the gradient's finite
-        test in place of the tracker's own pass (a NaN/inf entry makes the slope
-        non-finite: :func:`ocp.solvers.lbfgs_passes.finite_slope`). None: the tracker
-        tests the gradient and the slope is one ``ddot``.
+    slope_tests_gradient : the slope line'(t) = ∇φᵀd is also the gradient's finite test, in
+        place of the tracker's own pass (a NaN/inf entry makes it non-finite:
+        :func:`ocp.solvers.lbfgs_passes.finite_slope`). False: the tracker tests the gradient.
 
     Keeps the trial point in that one buffer; each evaluation's gradient is kept by
     reference (no copy).
     """
 
     def __init__(self, evaluate: Callable, x, d, f0, slope0, budget, trial, *, trial_step=None, g0=None,
-                 gradients=None, slope_of: Callable | None = None, in_use: Callable = tuple,
+                 gradients=None, slope_tests_gradient: bool = False, in_use: Callable = tuple,
                  release: Callable | None = None):
         self.evaluate, self.x, self.d = evaluate, x, d
         self.f0, self.slope0 = f0, slope0
@@ -103,7 +104,8 @@ class LineSearch:
         self.nonfinite = 0
         self.trial_step = trial_step    # the t whose point is in self.trial
         self.lowest = None              # the finite Trial with the lowest φ <= φ(0), if any
-        self.g0, self.gradients, self.slope_of, self.in_use = g0, gradients, slope_of, in_use
+        self.g0, self.gradients, self.in_use = g0, gradients, in_use
+        self.slope_tests_gradient = slope_tests_gradient
         self.release = release          # release(trial) before the trial buffer is overwritten; then the
                                         # evaluations lend it (borrowed=True) instead of having it copied
 
@@ -127,16 +129,17 @@ class LineSearch:
 
         def check(g):
             nonlocal slope
-            slope = self.slope_of(g, t)
+            slope = finite_slope(g, self.d)
             return math.isfinite(slope)
 
         kwargs = {} if self.release is None else {"borrowed": True}
-        f, g, finite = self.evaluate(self.point(t), out=out, check=None if self.slope_of is None else check, **kwargs)
+        f, g, finite = self.evaluate(self.point(t), out=out, check=check if self.slope_tests_gradient else None,
+                                     **kwargs)
         self.evaluations += 1
         if not finite:
             self.nonfinite += 1
             return math.inf, math.nan, None, False
-        if self.slope_of is None:
+        if not self.slope_tests_gradient:
             slope = _ddot(g, self.d)
         if f <= self.f0 and (self.lowest is None or f < self.lowest.f):
             self.lowest = Trial(t, f, slope, g)
