@@ -92,6 +92,13 @@ class Obstacle:
         """
         raise NotImplementedError
 
+    def surface_around(self, lo, hi) -> Surface:
+        """:meth:`surface` for a scene in the box ``lo`` … ``hi`` (3,) [m], as pictures and
+        exports show it: a plane is a patch centred on the box, reaching 0.6 of its
+        largest side beyond the centre in each direction."""
+        lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+        return self.surface(extent=0.6 * float(np.max(hi - lo)) + 1e-9, center=0.5 * (lo + hi))
+
     # -- the penalty, shared ------------------------------------------------------------
     def energy(self, x):
         """ψ(x) = ½ k ρ_ε(−φ(x))² [J] of one point x (3,) (CasADi expression)."""

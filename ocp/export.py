@@ -246,11 +246,9 @@ def obstacle_meshes(obstacles, x) -> list[dict]:
     the pictures draw it). x : (N+1, P, dim) the motion [m]; a plane or the ground is a square
     patch centred on the motion's bounding box, reaching 0.6 of its largest side beyond it."""
     pts = _xyz(x).reshape(-1, 3)
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    center, extent = 0.5 * (lo + hi), 0.6 * float(np.max(hi - lo)) + 1e-9
     out = []
     for k, ob in enumerate(obstacles or ()):
-        X, Y, Z = (np.asarray(a, float) for a in ob.surface(extent=extent, center=center))
+        X, Y, Z = (np.asarray(a, float) for a in ob.surface_around(pts.min(axis=0), pts.max(axis=0)))
         rows, cols = X.shape
         index = np.arange(rows * cols).reshape(rows, cols)
         quads = np.stack([index[:-1, :-1], index[:-1, 1:], index[1:, 1:], index[1:, :-1]], axis=-1)

@@ -7,7 +7,7 @@ overlapping rectangles) over a light fill, in 3-D placed in its plane
 as circles. Each function returns ``[(keyframe index, artist)]`` so
 that an animation can fade the keyframes that are not the next one.
 
-Obstacles give their surface as grids (``ob.surface(extent, center)`` of
+Obstacles give their surface as grids (``ob.surface_around(lo, hi)`` of
 :mod:`models.obstacles`); the drawing style lives here, not in the physics.
 """
 
@@ -159,9 +159,6 @@ def draw_obstacles(ax, obstacles, lo, hi) -> None:
     obstacles (planes, the ground) are drawn as a patch centred on the box and
     reaching 0.6 of its largest side beyond the centre in each direction.
     """
-    lo, hi = np.asarray(lo), np.asarray(hi)
-    center = 0.5 * (lo + hi)
-    extent = 0.6 * float(np.max(hi - lo)) + 1e-9
     for ob in obstacles or ():
-        X, Y, Z = ob.surface(extent=extent, center=center)
+        X, Y, Z = ob.surface_around(lo, hi)
         ax.plot_surface(X, Y, Z, color="0.6", alpha=0.35, linewidth=0)
