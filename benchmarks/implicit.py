@@ -57,7 +57,7 @@ import scipy.sparse.linalg as spla  # noqa: E402
 
 import models  # noqa: E402
 import ocp  # noqa: E402
-from models.cloth_implicit import ClothBlocks  # noqa: E402
+from models.cloth.implicit import ClothBlocks  # noqa: E402
 from models.integrators import implicit_system  # noqa: E402
 from ocp.objective import applied_forces, objective_of_states  # noqa: E402
 

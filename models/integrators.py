@@ -34,7 +34,7 @@ q_{n+1} = [x'; v'], with w = v̄' + dt x̄', P the mask of free coordinates and
 
 This is the exact adjoint of the linear solve; with "cg" it is exact up to
 the CG tolerance (λ is itself a CG solve on Aᵀ = A). With ``blocks`` (a cloth's
-:class:`models.cloth_implicit.ClothBlocks`) A y and ∂σ/∂q are per-spring
+:class:`models.cloth.implicit.ClothBlocks`) A y and ∂σ/∂q are per-spring
 kernels; without, A y and λᵀ A Δv are gathers over the assembled nonzeros.
 Either way the reverse costs O(nnz), never O(nd²). Its own derivatives (for
 exact Hessians) are CasADi's AD of this reverse.
@@ -234,7 +234,7 @@ def linearized_implicit_euler(
     cg_iterations : CG iterations per solve (forward and reverse), "cg" only.
     preconditioner : "jacobi" or "block_jacobi" (dim × dim blocks), "cg" only.
     blocks : None, or a matrix-free form of the same system (as
-        :class:`models.cloth_implicit.ClothBlocks`: ``operator_data(x, v) -> (F, K v, data)``,
+        :class:`models.cloth.implicit.ClothBlocks`: ``operator_data(x, v) -> (F, K v, data)``,
         ``operator``, ``sigma_gradient(x, v, λ, Δv)``), used by "cg" for A y and by
         every solver for the reverse. Without it, products are gathers over the
         assembled nonzeros.

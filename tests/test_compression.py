@@ -21,7 +21,7 @@ import scipy.sparse as sps
 
 import models
 import ocp
-from models.springs import COMPRESSION_SOFTENING, spring_linearization_kernel
+from models.cloth.springs import COMPRESSION_SOFTENING, spring_linearization_kernel
 from ocp.scenario import scenario_from_text
 
 FD_STEP = 1e-5   # central differences along random directions: O(h²) truncation, ~1e-9 relative

@@ -39,7 +39,7 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sps
 
-from .kernels import SAFE_NORM_EPS, safe_norm, scatter_matrix, smooth_ramp
+from ..kernels import SAFE_NORM_EPS, safe_norm, scatter_matrix, smooth_ramp
 from .mesh import MIN_SCALE
 
 __all__ = ["COMPRESSION_MODES", "COMPRESSION_SOFTENING", "N_PARAMS", "Assembly", "check_compression", "check_springs",

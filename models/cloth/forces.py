@@ -2,7 +2,7 @@
 
 F(x, v) = Σ_s springs + M g + Σ_i f_i(x_i, v_i)  [N], on flat vectors
 (n_particles*dim,) laid out as in :mod:`models.protocol`: the damped springs of
-:mod:`models.springs`, gravity, and per particle the air drag −c_air v_i plus
+:mod:`models.cloth.springs`, gravity, and per particle the air drag −c_air v_i plus
 the penalties of the obstacles (:mod:`models.obstacles`).
 
 The linearisation gives the sparse K = ∂F/∂x [N/m] and D = ∂F/∂v [N s/m]
@@ -17,7 +17,7 @@ springs with ``Function.map``; the end points are gathered by MX indexing and
 the forces scatter-added with one sparse product
 (:func:`models.kernels.lift_pairs`). K and D come from the same kernel as
 per-spring dim × dim blocks, placed into a sparse matrix by one constant
-sparse product (:func:`models.springs.jacobian_assembly`). The step therefore
+sparse product (:func:`models.cloth.springs.jacobian_assembly`). The step therefore
 stays a small MX graph around mapped SX kernels.
 """
 
@@ -30,8 +30,8 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sps
 
+from ..kernels import lift_pairs
 from . import springs as spr
-from .kernels import lift_pairs
 
 __all__ = ["ClothForces"]
 
@@ -47,7 +47,7 @@ class ClothForces:
     obstacles : :mod:`models.obstacles` obstacles.  symmetric : K from symmetric blocks.
     dim : spatial dimension.
     compression : "exact" or "clamped", the springs' transverse stiffness under compression in K
-        (:mod:`models.springs`; F is exact either way).
+        (:mod:`models.cloth.springs`; F is exact either way).
     """
 
     springs: np.ndarray
@@ -197,7 +197,7 @@ class ClothForces:
         """Per particle bounds [N/m], [N s/m] of the largest eigenvalue of its rows of −K and −D, each (n,).
 
         The implicit springs' rest-direction matrices Σ_s 2 k_s d̂_s d̂_sᵀ (and with c_s) of
-        :func:`models.springs.rest_mode_matrices` at ``rest_positions`` (n, dim), the stiffness
+        :func:`models.cloth.springs.rest_mode_matrices` at ``rest_positions`` (n, dim), the stiffness
         times ``stretch_allowance`` (≥ 1, room for the transverse stiffness k (1 − L₀/L) of
         stretched springs), plus the stiffest obstacle's penalty k, and the drag and the largest
         obstacle damping + friction (for :func:`models.linear_solve.condition_estimate`).
@@ -216,7 +216,7 @@ class ClothForces:
 
         One mode m ẍ = −k x − c ẋ is stable iff ω² dt² + 2 γ dt < 4, with
         ω² = k/m and γ = c/m. ω² and γ are bounded per particle i by the largest
-        eigenvalues of :func:`models.springs.rest_mode_matrices` of the springs
+        eigenvalues of :func:`models.cloth.springs.rest_mode_matrices` of the springs
         ``explicit`` (int indices) over m_i, plus, with ``particle_forces``, the
         stiffest obstacle's k / m_i in ω² and drag plus the obstacles' damping
         and friction over m_i in γ; the maxima run over the particles ``free``

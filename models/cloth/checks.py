@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import _checks, linear_solve, mesh, springs
-from .integrators import LINEAR_SOLVERS
-from .obstacles import Obstacle
+from .. import _checks, linear_solve
+from ..integrators import LINEAR_SOLVERS
+from ..obstacles import Obstacle
+from . import mesh, springs
 
 __all__ = ["INTEGRATORS", "SPRING_FAMILIES", "validate_options", "validate_params", "validate_springs"]
 

@@ -2,7 +2,7 @@
 
 For A = M − dt D − dt² K of :mod:`models.integrators`, every implicit spring s
 (a → b) contributes the 3 × 3 block H_s = dt G_v + dt² G_x (G = ∂f_a/∂x_b,
-∂f_a/∂v_b of :func:`models.springs.spring_linearization_kernel`) and every
+∂f_a/∂v_b of :func:`models.cloth.springs.spring_linearization_kernel`) and every
 particle p the block H_p = dt J_v + dt² J_x of its drag and obstacle forces, so
 
     (A y)_i = m_i y_i − Σ_{s ∋ i} ± H_s (y_b − y_a) − H_p y_p
@@ -58,11 +58,11 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
-from . import linear_solve
+from .. import linear_solve
+from ..kernels import scatter_matrix
+from ..linear_solve import Operator
 from . import springs as spr
-from .cloth_forces import ClothForces
-from .kernels import scatter_matrix
-from .linear_solve import Operator
+from .forces import ClothForces
 
 __all__ = ["STRETCH_ALLOWANCE", "ClothBlocks", "iteration_count", "step_residuals"]
 
@@ -81,7 +81,7 @@ def _block_apply(dim: int, n: int) -> ca.Function:
 class ClothBlocks:
     """Matrix-free implicit system of a cloth (module docstring).
 
-    forces : the cloth's :class:`models.cloth_forces.ClothForces`.
+    forces : the cloth's :class:`models.cloth.forces.ClothForces`.
     pinned : (k,) int pinned particles (identity rows and columns, zero right-hand side).
     dt : step size [s].
     """

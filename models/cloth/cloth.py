@@ -3,7 +3,7 @@
 Force law
 ---------
 Every spring s pulls its particles a, b with the damped spring force of
-:mod:`models.springs`,
+:mod:`models.cloth.springs`,
 
     f_a = (k_s (L − L₀_s) + c_s (v_b − v_a)·d̂) d̂          and f_b = −f_a,
 
@@ -16,10 +16,10 @@ b in ``rest_positions``). On top of the springs every particle i feels
 * the smooth penalty forces of ``obstacles`` (:mod:`models.obstacles`).
 
 The total is F(x, v) = Σ springs + Σ per-particle forces [N], built as one
-small MX graph around mapped SX kernels (:mod:`models.cloth_forces`); the
+small MX graph around mapped SX kernels (:mod:`models.cloth.forces`); the
 control u_n adds per-particle forces in the integrator. The springs of a grid
 (:meth:`Cloth.grid`) and of a triangle mesh (:meth:`Cloth.from_mesh`) are
-described in :mod:`models.mesh`.
+described in :mod:`models.cloth.mesh`.
 
 Pinned particles keep their position: their velocity is zero after every
 update (inside the linear system for the implicit integrator, see
@@ -31,12 +31,12 @@ Implicit integration
 conjugate gradients, a fixed iteration count from a condition estimate),
 "ldl" (direct, the same symmetrised system) or "qr" (direct, the exact
 non-symmetric ∂F/∂x). When to use which, and what the symmetrisation means:
-:mod:`models.cloth_implicit`.
+:mod:`models.cloth.implicit`.
 
 ``compression = "clamped"`` keeps the implicit step's matrix positive definite
 when springs are compressed: its Jacobian (never the force) replaces the
 springs' transverse factor 1 − L₀/L by a smooth clamp >= 0
-(:mod:`models.springs`). Light particles and long steps (k dt² / m of ~10 and
+(:mod:`models.cloth.springs`). Light particles and long steps (k dt² / m of ~10 and
 more) need it, otherwise CG diverges on a compressed cloth; the default
 "exact" is the exact linearisation.
 
@@ -61,11 +61,14 @@ import numpy as np
 import scipy.sparse as sps
 from numpy.typing import ArrayLike
 
-from . import _checks, cloth_checks, cloth_implicit, linear_solve, mesh, springs
-from .cloth_checks import INTEGRATORS, SPRING_FAMILIES, _set
-from .cloth_forces import ClothForces
-from .cloth_implicit import ClothBlocks
-from .integrators import SYMMETRIC_SOLVERS, implicit_system, linearized_implicit_euler, symplectic_euler
+from .. import _checks, linear_solve
+from ..integrators import SYMMETRIC_SOLVERS, implicit_system, linearized_implicit_euler, symplectic_euler
+from . import checks as cloth_checks
+from . import implicit as cloth_implicit
+from . import mesh, springs
+from .checks import INTEGRATORS, SPRING_FAMILIES, _set
+from .forces import ClothForces
+from .implicit import ClothBlocks
 
 __all__ = ["Cloth", "INTEGRATORS", "SPRING_FAMILIES"]
 
@@ -167,7 +170,7 @@ class Cloth:
     @classmethod
     def grid(cls, rows: int, cols: int, *, spacing: float | None = None, origin=(0.0, 0.0, 1.0),
              plane: str = "xz", pinned=None, **params) -> Cloth:
-        """A rows × cols grid of particles (positions, springs and faces as in :mod:`models.mesh`).
+        """A rows × cols grid of particles (positions, springs and faces as in :mod:`models.cloth.mesh`).
 
         rows, cols : grid size, each >= 2; particle (i, j) has index i·cols + j.
         spacing : h [m] > 0, or None for 1/(cols − 1) (the sheet is 1 m wide).
@@ -197,7 +200,7 @@ class Cloth:
 
     @classmethod
     def from_mesh(cls, vertices, triangles, *, mass=0.1, density: float | None = None, **params) -> Cloth:
-        """A cloth on a triangle mesh (springs as in :mod:`models.mesh`).
+        """A cloth on a triangle mesh (springs as in :mod:`models.cloth.mesh`).
 
         vertices : (n_particles, 3) rest positions [m].  triangles : (n_faces, 3) int vertex indices.
         mass : scalar or (n_particles,) masses [kg] (ignored if ``density`` is given).
@@ -205,7 +208,7 @@ class Cloth:
             third of the area of its triangles times ρ (lumped mass).
         **params : any other :class:`Cloth` argument.
 
-        Raises ValueError for a degenerate mesh (see :func:`models.mesh.mesh_topology`).
+        Raises ValueError for a degenerate mesh (see :func:`models.cloth.mesh.mesh_topology`).
         """
         top = mesh.mesh_topology(vertices, triangles)
         if density is not None:
@@ -239,13 +242,13 @@ class Cloth:
 
     def condition_estimate(self, dt: float) -> float:
         """Estimate of κ of the implicit system after Jacobi scaling, from the springs' rest directions
-        (:func:`models.linear_solve.condition_estimate`, :meth:`models.cloth_forces.ClothForces.load_bounds`)."""
+        (:func:`models.linear_solve.condition_estimate`, :meth:`models.cloth.forces.ClothForces.load_bounds`)."""
         k, c = self._forces.load_bounds(self.rest_positions, cloth_implicit.STRETCH_ALLOWANCE)
         return linear_solve.condition_estimate(self.masses, k, c, _checks.real("dt", dt, positive=True))
 
     def cg_iteration_count(self, dt: float) -> int:
         """CG iterations per solve: ``cg_iterations``, or enough for ``cg_tolerance`` at
-        :meth:`condition_estimate` (:func:`models.cloth_implicit.iteration_count`)."""
+        :meth:`condition_estimate` (:func:`models.cloth.implicit.iteration_count`)."""
         if self.cg_iterations is not None:
             return self.cg_iterations
         return cloth_implicit.iteration_count(self.condition_estimate(dt), self.cg_tolerance, dt,
@@ -254,7 +257,7 @@ class Cloth:
     def linear_residuals(self, q, forces, dt: float, warn: bool = True) -> np.ndarray:
         """(n_steps,) residuals ‖b − A Δv‖/‖b‖ of a rollout's implicit steps, q (n_steps+1, n_state)
         the states (``Trajectory.q``), forces (n_steps, n_particles·3) the applied u_n [N]
-        (:func:`models.cloth_implicit.step_residuals`; warns with "cg" above ``cg_tolerance``)."""
+        (:func:`models.cloth.implicit.step_residuals`; warns with "cg" above ``cg_tolerance``)."""
         if self.integrator != "implicit_euler":
             raise ValueError("linear_residuals needs integrator='implicit_euler'")
         dt = _checks.real("dt", dt, positive=True)
@@ -275,7 +278,7 @@ class Cloth:
 
         Symplectic Euler's limit for the fastest mode at any free particle, from
         the springs' rest directions, the obstacles and drag
-        (:meth:`models.cloth_forces.ClothForces.stable_dt`; exact for a chain of
+        (:meth:`models.cloth.forces.ClothForces.stable_dt`; exact for a chain of
         springs), times :data:`STABILITY_SAFETY`, which keeps it below the true
         limit (see benchmarks/README.md). For the implicit integrator only the
         springs left out of ``implicit_families`` count (inf if none).
@@ -326,7 +329,7 @@ class Cloth:
 
     @cached_property
     def _forces(self) -> ClothForces:
-        """The force law F(x, v) and its linearisation (:mod:`models.cloth_forces`)."""
+        """The force law F(x, v) and its linearisation (:mod:`models.cloth.forces`)."""
         return ClothForces(springs=self.springs, stiffness=self.stiffness, damping=self.damping,
                            rest_lengths=self.rest_lengths, implicit=self._implicit_springs, masses=self.masses,
                            gravity=self._g, drag=self.drag, obstacles=self.obstacles,
@@ -339,12 +342,12 @@ class Cloth:
 
     def spring_linearization_kernel(self, symmetric: bool = False) -> ca.Function:
         """SX kernel ``(x_a, x_b, v_a, v_b, p) -> (f_a, G_x, G_v)`` of one spring, with this cloth's
-        ``compression`` (:func:`models.springs.spring_linearization_kernel`)."""
+        ``compression`` (:func:`models.cloth.springs.spring_linearization_kernel`)."""
         return springs.spring_linearization_kernel(self.dim, symmetric, self.compression)
 
     def particle_kernel(self, linearize: bool = False, symmetric: bool = False) -> ca.Function:
         """SX kernel ``(x, v) -> f`` (or ``-> (f, J_x, J_v)``) of the drag and obstacle forces on one
-        particle (:meth:`models.cloth_forces.ClothForces.particle_kernel`)."""
+        particle (:meth:`models.cloth.forces.ClothForces.particle_kernel`)."""
         return self._forces.particle_kernel(linearize, symmetric)
 
     def force(self, x, v):

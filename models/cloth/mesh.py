@@ -32,7 +32,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import _checks
+from .. import _checks
 
 __all__ = ["MeshTopology", "grid_faces", "grid_positions", "grid_springs", "index_rows", "lumped_masses",
            "mesh_topology"]
