@@ -40,10 +40,14 @@ from .adjoint import adjoint_gradient  # noqa: E402
 from .coarse_to_fine import CoarseToFine, solve_coarse_to_fine, transfer_controls  # noqa: E402
 from .controls import ControlMap, PerParticleForces, SharedForce, SplineForces, SubsetForces  # noqa: E402
 from .errors import CodegenWarning, CompileError, DivergenceError, SizeWarning, StabilityWarning  # noqa: E402
-from .export import export_result  # noqa: E402
+from .export import (  # noqa: E402
+    Result,
+    export_result,  # noqa: E402
+    load_result,
+    save_result,
+)
 from .keyframes import CenterOfMassKeyframe, Keyframe, StateKeyframe  # noqa: E402
 from .problem import KeyframeProblem, ProblemFunctions  # noqa: E402
-from .results import Result, load_result, save_result  # noqa: E402
 from .scaling import CONTROL_SCALES, ScaledControls  # noqa: E402
 from .scenario import Scenario, load_scenario  # noqa: E402
 from .shapes import ShapeKeyframe  # noqa: E402

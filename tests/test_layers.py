@@ -25,7 +25,7 @@ LAYERS = [
     ["ocp.transcription"],
     ["ocp.codegen"],
     ["ocp.solvers", "ocp.solve", "ocp.coarse_to_fine"],
-    ["ocp.results", "ocp.result_file", "ocp.export", "ocp.usd", "ocp.plotting"],
+    ["ocp.export", "ocp.plotting"],
     ["ocp.scenario"],
     ["ocp.batch"],
     ["ocp.cli", "ocp.__main__"],

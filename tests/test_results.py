@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import ocp
-from ocp import results
 from ocp._files import atomic_write, to_json
+from ocp.export import results
 from ocp.scenario import scenario_from_text
 
 TEXT = """\

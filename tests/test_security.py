@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 
 import ocp
-from ocp import result_file, results
 from ocp.cli import main
+from ocp.export import result_file, results
 from ocp.scenario import scenario_from_text
 from ocp.solvers import ipopt_options
 

@@ -6,8 +6,8 @@ import dataclasses
 import time
 from pathlib import Path
 
+from ..export import load_result, save_result
 from ..problem import KeyframeProblem
-from ..results import load_result, save_result
 from ..scenario import Scenario
 from ..solvers import AbstractSolver
 from .engine import connect, run_tasks, verified_record

@@ -16,7 +16,7 @@ import time
 import zipfile
 from pathlib import Path
 
-from ..results import load_result
+from ..export import load_result
 from .worker import FAILED, result_record, run_task
 
 __all__ = ["connect", "run_tasks", "verified_record", "SCHEDULER_ENV", "CANCELLED", "Progress"]

@@ -23,8 +23,8 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from ..errors import DivergenceError
+from ..export import Result, save_result
 from ..plotting import save_pictures
-from ..results import Result, save_result
 from ..scenario import scenario_from_text
 from ..solve import solve
 

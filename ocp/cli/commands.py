@@ -18,8 +18,7 @@ import numpy as np
 from .. import codegen, plotting
 from .._checks import suggest
 from .._files import check_regular_file, clean_stale_temporaries, safe_name
-from ..export import export_plan, export_result
-from ..results import Result, load_result, save_result
+from ..export import Result, export_plan, export_result, load_result, save_result
 from ..scenario import carry_controls, load_scenario, scenario_from_text
 from ..solution import outcome, summary_line
 from ..solvers import SOLVERS, available_solvers

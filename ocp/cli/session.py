@@ -25,7 +25,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from ..results import Result, save_result
+from ..export import Result, save_result
 from ..solve import solve
 from .progress import Progress
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..results import Result
+from ..export import Result
 from ..solution import Solution
 from ..trajectory import Trajectory
 

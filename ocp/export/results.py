@@ -14,7 +14,7 @@ A result file ``NAME.npz`` holds plain numeric arrays and one JSON document:
 
 The JSON holds ``format`` ("keyframe-ocp-result"), ``version`` (this module's
 :data:`FORMAT_VERSION`), ``checksum`` (SHA-256 over the arrays' names, dtypes,
-shapes and bytes, then the rest of the JSON: :func:`ocp.result_file.result_checksum`),
+shapes and bytes, then the rest of the JSON: :func:`ocp.export.result_file.result_checksum`),
 the scenario (its TOML text, whether smoke sizes were used,
 and the resolved tables), dt, the solver, its status and statistics, and the
 frame settings. A copy of the JSON is written next to the npz as
@@ -38,8 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _checks
-from ._files import atomic_write, to_json
+from .. import _checks
+from .._files import atomic_write, to_json
 from .result_file import FORMAT, FORMAT_VERSION, read_result_file, result_checksum
 
 __all__ = ["Result", "save_result", "load_result", "FORMAT_VERSION"]
@@ -200,7 +200,7 @@ def _merge_previous(previous: Result | None, history, history_time, sessions: tu
 
 
 def checksum(arrays: dict[str, np.ndarray], meta: dict | None = None) -> str:
-    """"sha256:<hex>" over the arrays and the metadata (:func:`ocp.result_file.result_checksum`)."""
+    """"sha256:<hex>" over the arrays and the metadata (:func:`ocp.export.result_file.result_checksum`)."""
     return result_checksum(arrays, meta)
 
 
@@ -227,7 +227,7 @@ def save_result(result: Result, path) -> Path:
 def load_result(path) -> Result:
     """Read a result file written by :func:`save_result` (never unpickles).
 
-    Nothing in the file is trusted (:mod:`ocp.result_file`): a file that is not a
+    Nothing in the file is trusted (:mod:`ocp.export.result_file`): a file that is not a
     result, damaged, truncated, a zip bomb, edited after writing (the checksum
     covers arrays and metadata), written by a newer format version, or with a
     field of the wrong type, range or shape raises one ValueError naming the file

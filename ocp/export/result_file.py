@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 from numpy.lib import format as npy_format
 
-from .solution import Status
+from ..solution import Status
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "MAX_DEPTH", "MAX_MEMBERS", "MAX_RESULT_BYTES", "MAX_RESULT_BYTES_ENV",
            "max_result_bytes", "read_result_file",

@@ -48,7 +48,7 @@ frame; ``times`` (S,) frame times k / fps [s]; ``sim_times`` (S,) the simulation
 time shown [s]; ``fps``; ``dt``; ``speed``; and ``faces`` (F, 3) for a cloth. Loads
 with ``allow_pickle=False``.
 
-USD (:mod:`ocp.usd`, needs the ``usd`` extra): see there.
+USD (:mod:`ocp.export.usd`, needs the ``usd`` extra): see there.
 
 Every file is written atomically (:func:`ocp._files.atomic_write`: temporary file, then rename).
 """
@@ -60,8 +60,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _checks
-from ._files import atomic_write, safe_name
+from .. import _checks
+from .._files import atomic_write, safe_name
 from .results import Result
 
 __all__ = ["FORMATS", "FramePlan", "frame_steps", "frame_positions", "plan_frames", "sample_motion", "write_pc2",
@@ -261,7 +261,7 @@ def obstacle_meshes(obstacles, x) -> list[dict]:
 def export_result(result: Result, format: str, out, *, fps: float | None = None,
                   steps_per_frame: int | None = None, start_frame: float | None = None,
                   name: str | None = None, up: str = "y", obstacles=()) -> list[Path]:
-    """Export a :class:`ocp.results.Result` in ``format`` (one of :data:`FORMATS`) into folder ``out``.
+    """Export a :class:`ocp.export.Result` in ``format`` (one of :data:`FORMATS`) into folder ``out``.
 
     fps : default the scenario's ``[output]`` fps. The motion plays in real time
         unless ``steps_per_frame`` is given (:func:`plan_frames`; the scenario's

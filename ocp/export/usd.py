@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._files import atomic_path
+from .._files import atomic_path
 
 __all__ = ["usd_available", "write_usd"]
 
