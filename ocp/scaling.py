@@ -29,8 +29,9 @@ x_k by dt²(k−n)/m_i and v_k by dt/m_i for k > n):
     H_jj = α (CᵀC)_jj + Σ_k w_k² [ (Σ_r |C_rj| √a_{k,r} dt²(k−n_r)/m_r)² + (Σ_r |C_rj| √b_{k,r} dt/m_r)² ]
 
 over the rows r = (n_r, particle, axis) of C with n_r < k, where a_{k,r}, b_{k,r} are the
-curvatures of keyframe k's cost in that particle's position and velocity: 1 for a
-particle a state (or shape) keyframe selects, (m_i / Σm)² for a centre-of-mass keyframe.
+curvatures of keyframe k's cost in that particle's position and velocity, which each
+keyframe kind gives (:meth:`ocp.Keyframe.curvatures`): 1 for a particle a state (or
+shape) keyframe selects, (m_i / Σm)² for a centre-of-mass keyframe.
 It equalises the effect of forces early and late in the shot, on light and heavy
 particles, and before and after the keyframes (where only α acts).
 
@@ -102,22 +103,14 @@ def _mean_masses(controls: ControlMap, masses: np.ndarray, n_steps: int, dim: in
     return np.where(weight > 0, mass / np.where(weight > 0, weight, 1.0), 1.0)
 
 
-def _curvatures(kf, masses: np.ndarray, model):
-    """(a, b): (n_particles,) curvatures of keyframe ``kf``'s cost in each particle's position and velocity."""
-    n = masses.size
-    a, b = np.zeros(n), np.zeros(n)
-    if hasattr(kf, "velocity") and hasattr(kf, "target") and not hasattr(kf, "x"):   # centre of mass
-        share = (masses / masses.sum()) ** 2
-        a[:] = share if kf.target is not None else 0.0
-        b[:] = share if kf.velocity is not None else 0.0
-        return a, b
-    sel = np.asarray(kf.selection(_Sized(n) if model is None else model), dtype=int)
-    if hasattr(kf, "x") and hasattr(kf, "v"):                                         # state
-        a[sel] = 1.0 if kf.x is not None else 0.0
-        b[sel] = 1.0 if kf.v is not None else 0.0
-    else:                                                                             # shape, other
-        a[sel] = 1.0
-    return a, b
+def _curvatures(kf, masses: np.ndarray, model) -> tuple[np.ndarray, np.ndarray]:
+    """(a, b) of ``kf.curvatures``, checked: (n_particles,) each, finite and >= 0."""
+    out = kf.curvatures(masses, _Sized(masses.size) if model is None else model)
+    out = tuple(np.asarray(c, dtype=float) for c in out)
+    if len(out) != 2 or any(c.shape != masses.shape or not np.all(np.isfinite(c)) or np.any(c < 0) for c in out):
+        raise ValueError(f"{type(kf).__name__}.curvatures must return (a, b), two ({masses.size},) arrays of "
+                         "finite numbers >= 0 (the curvatures of its cost in each particle's position and velocity)")
+    return out
 
 
 @dataclass(frozen=True)

@@ -17,9 +17,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from . import _checks
-from .keyframes import Keyframe, particle_selection
+from .keyframes import Keyframe, TargetMark, particle_selection
 
-__all__ = ["ShapeKeyframe"]
+__all__ = ["ShapeKeyframe", "union_outline"]
 
 #: Below this (in m or m²) a polygon's area, an edge or a turn counts as degenerate.
 GEOMETRY_TOL = 1e-12
@@ -200,6 +200,26 @@ class ShapeKeyframe(Keyframe):
         d = np.min([_polygon_distance(P, y) for P in self.polygons], axis=0)
         return np.sqrt(d**2 + h**2)
 
+    def curvatures(self, masses, model):
+        a = np.zeros(len(masses))
+        a[self.selection(model)] = 1.0
+        return a, np.zeros(len(masses))
+
+    @property
+    def error_unit(self):
+        return "m"
+
+    def target_marks(self, dim):
+        """The region's outline (the boundary of the union, :func:`union_outline`) over its polygons, placed in
+        its plane (``frame``) in 3-D."""
+        segments = np.asarray(union_outline(self.polygons))  # (M, 2, 2) in the region's plane
+        areas = self.polygons
+        if dim == 3:
+            origin, e1, e2 = self.frame
+            segments = origin + segments[..., :1] * e1 + segments[..., 1:2] * e2
+            areas = tuple(origin + p[:, :1] * e1 + p[:, 1:2] * e2 for p in areas)
+        return (TargetMark("outline", np.vstack(areas), "target region", segments=segments, areas=areas),)
+
     def pack_key(self, model):
         # the half-planes, frame and moments are parameters; the polygons' edge counts, the
         # selection and the fill weight (a constant in the cost) are structure
@@ -252,6 +272,53 @@ class ShapeKeyframe(Keyframe):
             cov_y = ca.mtimes(D, D.T) / n_sel
             c = c + self.fill * n_sel * (ca.sumsqr(mean - mu) + ca.sumsqr(cov_y - cov) / ca.trace(cov))
         return c
+
+
+def _strictly_inside(points: np.ndarray, poly: np.ndarray, tol: float) -> np.ndarray:
+    """(M,) True where points (M, 2) lie inside the convex polygon poly (V, 2) by more than tol [m]."""
+    a, b = poly, np.roll(poly, -1, axis=0)
+    edge = b - a
+    length = np.maximum(np.linalg.norm(edge, axis=1), 1e-300)
+    rel = points[:, None, :] - a[None, :, :]
+    side = (edge[None, :, 0] * rel[:, :, 1] - edge[None, :, 1] * rel[:, :, 0]) / length[None, :]
+    return np.all(side > tol, axis=1) | np.all(side < -tol, axis=1)
+
+
+def union_outline(polygons) -> list[np.ndarray]:
+    """The boundary of the union of convex polygons, as (2, 2) segments [[x0, y0], [x1, y1]].
+
+    Every polygon edge is cut where it crosses another polygon's edges; a piece
+    is kept unless its midpoint lies strictly inside another polygon. A single
+    polygon gives its own edges.
+    """
+    polys = [np.asarray(p, float) for p in polygons]
+    scale = max(float(np.ptp(np.vstack(polys), axis=0).max()), 1e-12)
+    tol = 1e-9 * scale
+    segments = []
+    for i, poly in enumerate(polys):
+        others = [q for j, q in enumerate(polys) if j != i]
+        for a, b in zip(poly, np.roll(poly, -1, axis=0), strict=True):
+            cuts = [0.0, 1.0]
+            d = b - a
+            for q in others:
+                for c, e in zip(q, np.roll(q, -1, axis=0), strict=True):
+                    f = e - c
+                    den = d[0] * f[1] - d[1] * f[0]
+                    if abs(den) < 1e-15 * scale * scale:
+                        continue  # parallel edges never cut
+                    w = c - a
+                    t = (w[0] * f[1] - w[1] * f[0]) / den
+                    s = (w[0] * d[1] - w[1] * d[0]) / den
+                    if 0.0 < t < 1.0 and -1e-12 <= s <= 1.0 + 1e-12:
+                        cuts.append(t)
+            cuts = np.unique(cuts)
+            pieces = np.stack([a + cuts[:-1, None] * d, a + cuts[1:, None] * d], axis=1)  # (n, 2, 2)
+            mids = pieces.mean(axis=1)
+            keep = np.ones(len(pieces), bool)
+            for q in others:
+                keep &= ~_strictly_inside(mids, q, tol)
+            segments += list(pieces[keep])
+    return segments
 
 
 def _resolve_margin(margin, halfplanes) -> float:

@@ -7,8 +7,6 @@ and ``sol.keyframe_errors[k-1]``. Every picture and table uses :func:`keyframe_l
 
 from __future__ import annotations
 
-from ..keyframes import CenterOfMassKeyframe, StateKeyframe
-
 __all__ = ["keyframe_label", "keyframe_number", "keyframe_unit", "keyframes_by_step", "solver_title"]
 
 
@@ -27,16 +25,9 @@ def keyframes_by_step(keyframes) -> list[tuple[int, list[int]]]:
 
 
 def keyframe_unit(kf) -> str:
-    """The unit of a keyframe's RMS error: "m" (positions), "m/s" (velocities) or "m, m/s" (both summed)."""
-    if isinstance(kf, StateKeyframe):
-        has_x, has_v = kf.x is not None, kf.v is not None
-    elif isinstance(kf, CenterOfMassKeyframe):
-        has_x, has_v = True, kf.velocity is not None
-    else:  # shapes and other position keyframes
-        has_x, has_v = True, False
-    if has_x and has_v:
-        return "m, m/s"
-    return "m/s" if has_v else "m"
+    """The unit of a keyframe's RMS error, as its kind gives it (:attr:`ocp.Keyframe.error_unit`): "m"
+    (positions), "m/s" (velocities) or "m, m/s" (both summed)."""
+    return kf.error_unit
 
 
 def keyframe_label(k: int, kf, dt: float | None = None) -> str:
