@@ -16,10 +16,8 @@ from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter
 from matplotlib.figure import Figure
 
 from .._files import atomic_path
-from ..keyframes import CenterOfMassKeyframe
-from ..shapes import ShapeKeyframe
 from ._motion import motion
-from .draw import FADED, draw_obstacles, draw_targets_2d, draw_targets_3d
+from .draw import FADED, draw_obstacles, draw_targets_2d, draw_targets_3d, measures, target_extent
 from .labels import keyframe_number
 
 __all__ = ["animate", "ffmpeg_path", "mp4_available"]
@@ -72,8 +70,7 @@ def _layout_2d(x, keyframes, reference):
     pts = x.reshape(-1, 2)
     if reference is not None:
         pts = np.vstack([pts, reference.reshape(-1, 2)])
-    targets = [np.asarray(p) for kf in keyframes if isinstance(kf, ShapeKeyframe) for p in kf.polygons]
-    targets += [np.asarray(kf.target)[None, :2] for kf in keyframes if isinstance(kf, CenterOfMassKeyframe)]
+    targets = target_extent(keyframes, 2)
     if targets:
         pts = np.vstack([pts] + targets)
     lo, hi = pts.min(0), pts.max(0)
@@ -84,10 +81,9 @@ def _layout_2d(x, keyframes, reference):
     artists = draw_targets_2d(ax, keyframes)
     ref_pts = ax.plot([], [], ".", color="0.7", ms=4)[0] if reference is not None else None
     particles = ax.plot([], [], ".", color="tab:blue", ms=5)[0]
-    has_com = any(isinstance(kf, CenterOfMassKeyframe) for kf in keyframes)
-    com_line = ax.plot([], [], "-", color="k", lw=1)[0] if has_com else None
-    com_mark = ax.plot([], [], "+", color="k", ms=10, mew=2)[0] if has_com else None
-    com = x.mean(axis=1)
+    # what the targets are compared with (a centre of mass: the particles' mean), its path so far and "+"
+    followed = [(m.at(x), ax.plot([], [], "-", color="k", lw=1)[0], ax.plot([], [], "+", color="k", ms=10, mew=2)[0])
+                for m in measures(keyframes, 2)]
     ax.set_xlim(lo[0] - pad, hi[0] + pad)
     ax.set_ylim(lo[1] - pad, hi[1] + pad)
     ax.set_aspect("equal")
@@ -98,9 +94,9 @@ def _layout_2d(x, keyframes, reference):
         if ref_pts is not None:
             ref_pts.set_data(reference[n, :, 0], reference[n, :, 1])
         particles.set_data(x[n, :, 0], x[n, :, 1])
-        if has_com:  # the unweighted mean's path so far
-            com_line.set_data(com[:n + 1, 0], com[:n + 1, 1])
-            com_mark.set_data([com[n, 0]], [com[n, 1]])
+        for path, line, mark in followed:
+            line.set_data(path[:n + 1, 0], path[:n + 1, 1])
+            mark.set_data([path[n, 0]], [path[n, 1]])
 
     return fig, ax, artists, move
 

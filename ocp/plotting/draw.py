@@ -1,11 +1,13 @@
 """Drawing on a matplotlib axis: keyframe targets q*_n (2-D and 3-D) and obstacle surfaces.
 
-Targets are drawn in red: a shape keyframe's region as the outline of the union
-of its polygons (:func:`union_outline`; a cross is one outline, not two
-overlapping rectangles) over a light fill, in 3-D placed in its plane
-(``kf.frame``); a centre-of-mass target as a cross; a state keyframe's positions
-as circles. Each function returns ``[(keyframe index, artist)]`` so
-that an animation can fade the keyframes that are not the next one.
+Targets are drawn in red from the marks their keyframes give
+(:meth:`ocp.Keyframe.target_marks`), by the mark's kind, never the keyframe's:
+an "outline" (a shape keyframe's region, the boundary of the union of its
+polygons, :func:`ocp.shapes.union_outline`; a cross is one outline, not two
+overlapping rectangles) as a line over a light fill of its areas (2-D); a
+"point" (a centre of mass) as a cross; "points" (a state keyframe's positions)
+as circles. Each function returns ``[(keyframe index, artist)]`` so that an
+animation can fade the keyframes that are not the next one.
 
 Obstacles give their surface as grids (``ob.surface_around(lo, hi)`` of
 :mod:`models.obstacles`); the drawing style lives here, not in the physics.
@@ -16,94 +18,52 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.collections import LineCollection
 
-from ..keyframes import CenterOfMassKeyframe, StateKeyframe
-from ..shapes import ShapeKeyframe
+from ..shapes import union_outline
 from .labels import keyframe_number
 
-__all__ = ["FADED", "TARGET_COLOR", "TARGET_FILL", "draw_keyframe_states_2d", "draw_obstacles", "draw_targets_2d",
-           "draw_targets_3d", "union_outline"]
+__all__ = ["FADED", "TARGET_COLOR", "TARGET_FILL", "draw_keyframe_states_2d", "draw_measures_2d", "draw_obstacles",
+           "draw_targets_2d", "draw_targets_3d", "measures", "target_extent", "union_outline"]
 
 #: Opacity of the keyframes that are not the active one.
 FADED = 0.25
 #: Colour of targets, and the (opaque, so overlaps do not darken) fill of shape regions.
 TARGET_COLOR, TARGET_FILL = "tab:red", "#fbe3e1"
-
-
-def _strictly_inside(points: np.ndarray, poly: np.ndarray, tol: float) -> np.ndarray:
-    """(M,) True where points (M, 2) lie inside the convex polygon poly (V, 2) by more than tol [m]."""
-    a, b = poly, np.roll(poly, -1, axis=0)
-    edge = b - a
-    length = np.maximum(np.linalg.norm(edge, axis=1), 1e-300)
-    rel = points[:, None, :] - a[None, :, :]
-    side = (edge[None, :, 0] * rel[:, :, 1] - edge[None, :, 1] * rel[:, :, 0]) / length[None, :]
-    return np.all(side > tol, axis=1) | np.all(side < -tol, axis=1)
-
-
-def union_outline(polygons) -> list[np.ndarray]:
-    """The boundary of the union of convex polygons, as (2, 2) segments [[x0, y0], [x1, y1]].
-
-    Every polygon edge is cut where it crosses another polygon's edges; a piece
-    is kept unless its midpoint lies strictly inside another polygon. A single
-    polygon gives its own edges.
-    """
-    polys = [np.asarray(p, float) for p in polygons]
-    scale = max(float(np.ptp(np.vstack(polys), axis=0).max()), 1e-12)
-    tol = 1e-9 * scale
-    segments = []
-    for i, poly in enumerate(polys):
-        others = [q for j, q in enumerate(polys) if j != i]
-        for a, b in zip(poly, np.roll(poly, -1, axis=0), strict=True):
-            cuts = [0.0, 1.0]
-            d = b - a
-            for q in others:
-                for c, e in zip(q, np.roll(q, -1, axis=0), strict=True):
-                    f = e - c
-                    den = d[0] * f[1] - d[1] * f[0]
-                    if abs(den) < 1e-15 * scale * scale:
-                        continue  # parallel edges never cut
-                    w = c - a
-                    t = (w[0] * f[1] - w[1] * f[0]) / den
-                    s = (w[0] * d[1] - w[1] * d[0]) / den
-                    if 0.0 < t < 1.0 and -1e-12 <= s <= 1.0 + 1e-12:
-                        cuts.append(t)
-            cuts = np.unique(cuts)
-            pieces = np.stack([a + cuts[:-1, None] * d, a + cuts[1:, None] * d], axis=1)  # (n, 2, 2)
-            mids = pieces.mean(axis=1)
-            keep = np.ones(len(pieces), bool)
-            for q in others:
-                keep &= ~_strictly_inside(mids, q, tol)
-            segments += list(pieces[keep])
-    return segments
+#: Colour of the particles and of the measures drawn with them (a centre of mass: "+").
+STATE_COLOR = "k"
 
 
 def _alpha(k: int, active: int | None) -> float:
     return FADED if active is not None and k != active else 1.0
 
 
+def _marks(keyframes, dim: int):
+    """[(keyframe index, mark)] of every keyframe's target marks in ``dim`` coordinates, in order."""
+    return [(k, mark) for k, kf in enumerate(keyframes) for mark in kf.target_marks(dim)]
+
+
 def draw_targets_2d(ax, keyframes, active=None, *, fill: bool = True, label: str | None = None) -> list:
     """Keyframe targets in red on a 2-D axis; with ``active`` (a keyframe index) the others are faint.
 
-    fill : shade shape regions (light, opaque, below everything else).
+    fill : shade outlined areas (light, opaque, below everything else).
     label : legend label of the first target artist (None: none).
     """
     artists = []
-    for k, kf in enumerate(keyframes):
+    for k, mark in _marks(keyframes, 2):
         alpha = _alpha(k, active)
-        if isinstance(kf, ShapeKeyframe):
+        if mark.kind == "outline":
             if fill:
-                for poly in kf.polygons:
+                for poly in mark.areas:
                     artists += [(k, a) for a in ax.fill(poly[:, 0], poly[:, 1], color=TARGET_FILL, lw=0,
                                                         zorder=0, alpha=alpha)]
-            lines = LineCollection(union_outline(kf.polygons), colors=TARGET_COLOR, linewidths=2, zorder=3,
-                                   alpha=alpha)
+            lines = LineCollection(list(mark.segments), colors=TARGET_COLOR, linewidths=2, zorder=3, alpha=alpha)
             ax.add_collection(lines)
             artists.append((k, lines))
-        elif isinstance(kf, CenterOfMassKeyframe):
-            artists += [(k, a) for a in ax.plot(*kf.target[:2], "x", color=TARGET_COLOR, ms=12, mew=3,
-                                                zorder=4, alpha=alpha)]
-        elif isinstance(kf, StateKeyframe) and kf.x is not None:
-            artists += [(k, a) for a in ax.plot(kf.x[:, 0], kf.x[:, 1], "o", mfc="none", color=TARGET_COLOR,
-                                                ms=6, zorder=4, alpha=alpha)]
+        elif mark.kind == "point":
+            artists += [(k, a) for a in ax.plot(mark.points[:, 0], mark.points[:, 1], "x", color=TARGET_COLOR,
+                                                ms=12, mew=3, zorder=4, alpha=alpha)]
+        else:
+            artists += [(k, a) for a in ax.plot(mark.points[:, 0], mark.points[:, 1], "o", mfc="none",
+                                                color=TARGET_COLOR, ms=6, zorder=4, alpha=alpha)]
     if label and artists:
         artists[-1][1].set_label(label)
     return artists
@@ -112,20 +72,35 @@ def draw_targets_2d(ax, keyframes, active=None, *, fill: bool = True, label: str
 def draw_targets_3d(ax, keyframes, active=None) -> list:
     """Keyframe targets in red on a 3-D axis; returns [(keyframe index, artist)] like :func:`draw_targets_2d`."""
     artists = []
-    for k, kf in enumerate(keyframes):
+    for k, mark in _marks(keyframes, 3):
         alpha = _alpha(k, active)
-        if isinstance(kf, StateKeyframe) and kf.x is not None:
-            artists.append((k, ax.scatter(kf.x[:, 0], kf.x[:, 1], kf.x[:, 2], color=TARGET_COLOR, s=8,
-                                          alpha=alpha)))
-        elif isinstance(kf, CenterOfMassKeyframe):
-            artists.append((k, ax.scatter(*kf.target, color=TARGET_COLOR, marker="x", s=80, alpha=alpha)))
-        elif isinstance(kf, ShapeKeyframe):
-            origin, e1, e2 = kf.frame
-            for seg in union_outline(kf.polygons):
-                pts = origin[None, :] + seg[:, :1] * e1[None, :] + seg[:, 1:2] * e2[None, :]
-                artists += [(k, a) for a in ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], "-", color=TARGET_COLOR,
+        if mark.kind == "points":
+            artists.append((k, ax.scatter(*mark.points.T, color=TARGET_COLOR, s=8, alpha=alpha)))
+        elif mark.kind == "point":
+            artists.append((k, ax.scatter(*mark.points.T, color=TARGET_COLOR, marker="x", s=80, alpha=alpha)))
+        else:
+            for seg in mark.segments:
+                artists += [(k, a) for a in ax.plot(seg[:, 0], seg[:, 1], seg[:, 2], "-", color=TARGET_COLOR,
                                                     lw=2, alpha=alpha)]
     return artists
+
+
+def measures(keyframes, dim: int) -> list:
+    """The distinct :class:`ocp.keyframes.Measure` s of the keyframes' marks (a centre of mass …), in order."""
+    return list(dict.fromkeys(mark.measure for _, mark in _marks(keyframes, dim) if mark.measure is not None))
+
+
+def draw_measures_2d(ax, keyframes, x) -> None:
+    """What the targets are compared with ("+", e.g. the particles' centre of mass) at positions x (n_particles, 2)."""
+    for measure in measures(keyframes, 2):
+        ax.plot(*measure.at(x), "+", color=STATE_COLOR, ms=12, mew=2, zorder=6)
+
+
+def target_extent(keyframes, dim: int) -> list:
+    """[(M, dim) points] the view must hold: every "point" target and, in 2-D, the outlined areas (target
+    positions are left out: they lie among the particles that are steered to them)."""
+    return [mark.points for _, mark in _marks(keyframes, dim)
+            if mark.kind == "point" or (mark.kind == "outline" and dim == 2)]
 
 
 def draw_keyframe_states_2d(ax, keyframes, x) -> None:
@@ -140,16 +115,15 @@ def draw_keyframe_states_2d(ax, keyframes, x) -> None:
 
 
 def target_anchor_2d(kf):
-    """(2,) where a keyframe's number is written: a centre-of-mass target, a region's top-right corner, or
+    """(2,) where a keyframe's number is written: at its first mark, an outline's top (then right) corner or
     the first target position; None for a keyframe without target positions."""
-    if isinstance(kf, ShapeKeyframe):
-        pts = np.vstack(kf.polygons)
+    marks = kf.target_marks(2)
+    if not marks:
+        return None
+    pts = marks[0].points
+    if marks[0].kind == "outline":
         return pts[np.argmax(pts[:, 1] + 1e-6 * pts[:, 0])]
-    if isinstance(kf, CenterOfMassKeyframe):
-        return np.asarray(kf.target, float)[:2]
-    if isinstance(kf, StateKeyframe) and kf.x is not None:
-        return np.asarray(kf.x, float)[0, :2]
-    return None
+    return pts[0, :2]
 
 
 def draw_obstacles(ax, obstacles, lo, hi) -> None:

@@ -19,10 +19,19 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from matplotlib.ticker import MaxNLocator
 
-from ..keyframes import CenterOfMassKeyframe
-from ..shapes import ShapeKeyframe
+from ..keyframes import MARK_KINDS
 from ._motion import motion
-from .draw import TARGET_COLOR, TARGET_FILL, draw_obstacles, draw_targets_2d, draw_targets_3d
+from .draw import (
+    STATE_COLOR,
+    TARGET_COLOR,
+    TARGET_FILL,
+    draw_measures_2d,
+    draw_obstacles,
+    draw_targets_2d,
+    draw_targets_3d,
+    measures,
+    target_extent,
+)
 from .figures import save_figure
 from .labels import keyframe_number, keyframe_unit, keyframes_by_step
 
@@ -32,7 +41,7 @@ __all__ = ["plot_storyboard", "storyboard_steps"]
 COLUMNS = 4
 #: At most this many particle paths are drawn per panel.
 MAX_PATHS = 200
-PATH_COLOR, START_COLOR, STATE_COLOR, REFERENCE_COLOR = "tab:blue", "tab:green", "k", "0.6"
+PATH_COLOR, START_COLOR, REFERENCE_COLOR = "tab:blue", "tab:green", "0.6"
 
 
 def storyboard_steps(keyframes) -> list[tuple[int, list[int]]]:
@@ -117,12 +126,7 @@ def _bounds(x, ref, keyframes):
     pts = [x.reshape(-1, x.shape[2])]
     if ref is not None:
         pts.append(ref.reshape(-1, x.shape[2]))
-    for kf in keyframes:
-        if isinstance(kf, ShapeKeyframe) and x.shape[2] == 2:
-            pts += [np.asarray(p) for p in kf.polygons]
-        elif isinstance(kf, CenterOfMassKeyframe):
-            pts.append(np.asarray(kf.target, float)[None, :x.shape[2]])
-    pts = np.vstack(pts)
+    pts = np.vstack(pts + target_extent(keyframes, x.shape[2]))
     lo, hi = pts.min(0), pts.max(0)
     pad = 0.05 * float((hi - lo).max()) + 1e-9
     return lo - pad, hi + pad
@@ -148,9 +152,7 @@ def _panel_2d(ax, x, ref, kfs, n, previous, box) -> None:
         seg = x[steps][:, idx]
         ax.plot(seg[:, :, 0], seg[:, :, 1], "-", color=PATH_COLOR, lw=0.5, alpha=0.35, zorder=2)
         ax.plot(x[n, :, 0], x[n, :, 1], ".", color=STATE_COLOR, ms=4, zorder=5)
-    if any(isinstance(kf, CenterOfMassKeyframe) for kf in kfs):
-        com = x[n].mean(axis=0)
-        ax.plot(*com, "+", color=STATE_COLOR, ms=12, mew=2, zorder=6)
+    draw_measures_2d(ax, kfs, x[n])
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")
@@ -195,20 +197,27 @@ def _legend(has_reference: bool, mesh: bool, keyframes, dim: int = 2) -> list:
         handles = [Line2D([], [], ls="", marker="o", ms=4, color=START_COLOR, label="start"),
                    Line2D([], [], color=PATH_COLOR, lw=1, alpha=0.6, label="path since the previous panel"),
                    Line2D([], [], ls="", marker=".", ms=7, color=STATE_COLOR, label="at the step")]
-    kinds = {type(kf) for kf in keyframes}
-    if ShapeKeyframe in kinds:
-        handles.append(Patch(facecolor=TARGET_FILL, edgecolor=TARGET_COLOR, lw=2, label="target region"))
-    if CenterOfMassKeyframe in kinds:
-        handles.append(Line2D([], [], ls="", marker="x", ms=8, mew=2, color=TARGET_COLOR,
-                              label="target centre of mass"))
-        if not mesh:
-            handles.append(Line2D([], [], ls="", marker="+", ms=9, mew=2, color=STATE_COLOR,
-                                  label="centre of mass"))
-    if any(getattr(kf, "x", None) is not None and not isinstance(kf, (ShapeKeyframe, CenterOfMassKeyframe))
-           for kf in keyframes):
-        handles.append(Line2D([], [], ls="", marker="o", ms=5, mfc="none" if dim == 2 else TARGET_COLOR,
-                              color=TARGET_COLOR,
-                              label="target positions"))
+    handles += _target_handles(keyframes, dim, mesh)
     if has_reference:
         handles.append(Patch(color=REFERENCE_COLOR, alpha=0.5, label="uncontrolled, same step"))
+    return handles
+
+
+def _target_handles(keyframes, dim: int, mesh: bool) -> list:
+    """Legend entries of the targets' marks: one per label, outlines first, then points (with the measures
+    they are compared with, unless a mesh hides them), then target positions."""
+    marks = [mark for kf in keyframes for mark in kf.target_marks(dim)]
+    handles = []
+    for kind in MARK_KINDS:
+        for label in dict.fromkeys(mark.label for mark in marks if mark.kind == kind):
+            if kind == "outline":
+                handles.append(Patch(facecolor=TARGET_FILL, edgecolor=TARGET_COLOR, lw=2, label=label))
+            elif kind == "point":
+                handles.append(Line2D([], [], ls="", marker="x", ms=8, mew=2, color=TARGET_COLOR, label=label))
+            else:
+                handles.append(Line2D([], [], ls="", marker="o", ms=5, mfc="none" if dim == 2 else TARGET_COLOR,
+                                      color=TARGET_COLOR, label=label))
+        if kind == "point" and not mesh:
+            handles += [Line2D([], [], ls="", marker="+", ms=9, mew=2, color=STATE_COLOR, label=m.label)
+                        for m in measures(keyframes, dim)]
     return handles
