@@ -25,14 +25,12 @@ import numpy as np
 
 from .._files import safe_name
 from ..export import export_plan, export_result, obstacle_meshes
-from ..keyframes import CenterOfMassKeyframe, StateKeyframe
 from ..plotting import keyframe_label
-from ..plotting.draw import union_outline
-from ..shapes import ShapeKeyframe
 from .commands import _scenario_from_result, load_saved
 from .session import say
 
-__all__ = ["INSTALL_BLENDER", "add_blend_command", "blender_path", "cmd_blend"]
+__all__ = ["INSTALL_BLENDER", "add_blend_command", "blend_job", "blend_targets", "blender_path", "cmd_blend",
+           "run_blender"]
 
 INSTALL_BLENDER = ("Blender was not found: install it (Debian/Ubuntu: sudo apt-get install blender; "
                    "elsewhere https://www.blender.org/download/) or pass --blender PATH")
@@ -78,59 +76,82 @@ def cmd_blend(args) -> int:
     blend = Path(args.out) if args.out else folder / f"{name}.blend"
     if blend.suffix != ".blend":
         raise ValueError(f"--out must name a .blend file, got {blend}")
+    scenario = _scenario_from_result(result, source)
+    job, plan = blend_job(result, scenario.problem.keyframes, blend, name=name, dim=scenario.model.dim,
+                          obstacles=getattr(scenario.model, "obstacles", ()), fps=args.fps,
+                          start_frame=args.start_frame)
+    say(f"running {exe} headless to write {blend} ...", file=sys.stderr)
+    seconds, version = run_blender(exe, job)
+    say(f"wrote {blend} in {seconds:.1f} s (Blender {version}): {name} with "
+        f"{len(job['mesh']['vertices'])} vertices, Mesh Cache on {job['pc2']}, {len(job['targets'])} keyframe "
+        f"target(s), {len(job['obstacles'])} obstacle(s)")
+    say(plan.describe())
+    return 0
+
+
+def blend_job(result, keyframes, blend, *, name: str, dim: int, obstacles=(), fps=None, start_frame=None):
+    """(job, plan): the PC2 of ``result`` exported beside ``blend`` and the job :mod:`.blender_scene` reads.
+
+    keyframes : the problem's, drawn as targets (:func:`blend_targets`); dim : the model's (2 or 3);
+    obstacles : the model's, as meshes; fps, start_frame : as :func:`ocp.export.export_plan`.
+    """
+    blend = Path(blend)
     blend.parent.mkdir(parents=True, exist_ok=True)
-    options = {"fps": args.fps, "start_frame": args.start_frame}
+    options = {"fps": fps, "start_frame": start_frame}
     (pc2,) = export_result(result, "pc2", blend.parent, name=blend.stem, **options)
     plan = export_plan(result, **options)
-    scenario = _scenario_from_result(result, source)
     job = {"mesh": {"name": name, "vertices": _xyz(result.x[0]).tolist(),
                     "faces": [] if result.faces is None else np.asarray(result.faces).tolist()},
            "pc2": pc2.name, "frame_start": plan.start_frame, "frame_end": plan.last_frame, "fps": plan.fps,
-           "targets": _targets(scenario.problem.keyframes, result.dt, plan),
-           "obstacles": obstacle_meshes(getattr(scenario.model, "obstacles", ()), result.x),
+           "targets": blend_targets(keyframes, dim, result.dt, plan),
+           "obstacles": obstacle_meshes(obstacles, result.x),
            "blend": str(blend.resolve())}
+    return job, plan
+
+
+def run_blender(exe: str, job: dict) -> tuple[float, str]:
+    """Write ``job`` beside its .blend (``job["blend"]`` with suffix .blend.json) and run Blender headless on
+    :mod:`.blender_scene` to write the .blend. Returns (seconds, Blender's version)."""
+    blend = Path(job["blend"])
     job_path = blend.with_suffix(".blend.json")
     job_path.write_text(json.dumps(job))
     script = Path(__file__).with_name("blender_scene.py")
-    say(f"running {exe} headless to write {blend} ...", file=sys.stderr)
     t = time.perf_counter()
     proc = subprocess.run([exe, "-b", "--factory-startup", "--python-exit-code", "1", "--python", str(script),
                            "--", str(job_path)], capture_output=True, text=True, timeout=TIMEOUT)
     if proc.returncode != 0 or not blend.exists():
         tail = " | ".join((proc.stderr or proc.stdout).strip().splitlines()[-3:])
         raise ValueError(f"Blender failed (exit {proc.returncode}) writing {blend}: {tail}")
-    say(f"wrote {blend} in {time.perf_counter() - t:.1f} s (Blender {_version(proc.stdout)}): {name} with "
-        f"{len(job['mesh']['vertices'])} vertices, Mesh Cache on {pc2.name}, {len(job['targets'])} keyframe "
-        f"target(s), {len(job['obstacles'])} obstacle(s)")
-    say(plan.describe())
-    return 0
+    return time.perf_counter() - t, _version(proc.stdout)
 
 
 def _xyz(x) -> np.ndarray:
+    """x (..., d) [m] as (..., 3): a 2-D position at z = 0."""
     x = np.asarray(x, float)
-    out = np.zeros((x.shape[0], 3))
-    out[:, :x.shape[1]] = x
+    out = np.zeros(x.shape[:-1] + (3,))
+    out[..., :x.shape[-1]] = x
     return out
 
 
-def _targets(keyframes, dt: float, plan) -> list[dict]:
-    """The keyframe targets as JSON data for :mod:`.blender_scene` (2-D targets at z = 0)."""
+def blend_targets(keyframes, dim: int, dt: float, plan) -> list[dict]:
+    """The keyframe targets as JSON data for :mod:`.blender_scene`: one entry per target mark
+    (:meth:`ocp.Keyframe.target_marks` in the model's ``dim``; 2-D targets at z = 0).
+
+    Each entry: "name" ("#k (step n, t s) target", then " 2", " 3" … for a keyframe's further marks),
+    "frame" (the scene frame of step n under ``plan``), "kind" ("point", "points" or "outline") and
+    "points" (M, 3) or, for an outline, "segments" (M, 2, 3) [m].
+    """
     out = []
     for k, kf in enumerate(keyframes):
         frame = plan.start_frame + int(round(kf.step * dt * plan.fps / plan.speed))
-        entry = {"name": f"{keyframe_label(k, kf, dt)} target", "frame": frame}
-        if isinstance(kf, CenterOfMassKeyframe):
-            entry.update(kind="point", points=_xyz(np.asarray(kf.target, float)[None, :]).tolist())
-        elif isinstance(kf, StateKeyframe) and kf.x is not None:
-            entry.update(kind="points", points=_xyz(kf.x).tolist())
-        elif isinstance(kf, ShapeKeyframe):
-            segments = np.asarray(union_outline(kf.polygons))  # (M, 2, 2) in the shape's plane
-            origin, e1, e2 = kf.frame  # z = 0 in 2-D
-            pts = origin + segments[..., :1] * e1 + segments[..., 1:2] * e2
-            entry.update(kind="outline", segments=pts.tolist())
-        else:
-            continue
-        out.append(entry)
+        for j, mark in enumerate(kf.target_marks(dim)):
+            entry = {"name": f"{keyframe_label(k, kf, dt)} target" + (f" {j + 1}" if j else ""), "frame": frame,
+                     "kind": mark.kind}
+            if mark.kind == "outline":
+                entry["segments"] = _xyz(mark.segments).tolist()
+            else:
+                entry["points"] = _xyz(mark.points).tolist()
+            out.append(entry)
     return out
 
 

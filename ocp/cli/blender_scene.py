@@ -7,8 +7,8 @@ job that :mod:`ocp.cli.blend` writes (data, never code):
 * ``pc2``: the point cache beside the .blend (a file name, loaded relative to it);
 * ``frame_start``, ``frame_end``, ``fps``: the scene's frame range and rate;
 * ``targets``: [{"name", "kind" ("point", "points" or "outline"), "points" (M, 3) or
-  "segments" (M, 2, 3), "frame"}] keyframe targets, each shown as empties, a point
-  cloud or a curve, with a timeline marker at its frame;
+  "segments" (M, 2, 3), "frame"}] the keyframe targets' marks, each shown as an empty,
+  a point cloud or a curve, with a timeline marker "#k" at its keyframe's frame;
 * ``obstacles``: [{"name", "vertices" (V, 3) [m], "faces" (F, 4)}] the scenario's
   obstacles as static meshes (optional);
 * ``blend``: the .blend to write.
@@ -44,9 +44,13 @@ def main(job_path: str) -> None:
     cache.filepath = "//" + job["pc2"]  # relative to the .blend, so the folder can move
     targets = bpy.data.collections.new("keyframe targets")
     scene.collection.children.link(targets)
+    marked = set()
     for target in job["targets"]:
         _target(targets, target)
-        scene.timeline_markers.new(target["name"].split(" ")[0], frame=int(target["frame"]))
+        marker = (target["name"].split(" ")[0], int(target["frame"]))
+        if marker not in marked:  # one marker per keyframe, however many marks its target has
+            marked.add(marker)
+            scene.timeline_markers.new(marker[0], frame=marker[1])
     if job.get("obstacles"):
         obstacles = bpy.data.collections.new("obstacles")
         scene.collection.children.link(obstacles)
