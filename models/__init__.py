@@ -10,9 +10,10 @@ from .free_particles import FreeParticles
 from .integrators import linearized_implicit_euler, symplectic_euler
 from .kernels import lift_pairs, safe_norm, smooth_bump, smooth_ramp
 from .obstacles import Ground, Obstacle, Plane, Sphere, Torus
-from .protocol import ParticleModel, pack_state, unpack_state
+from .protocol import Capabilities, ParticleModel, capabilities, pack_state, unpack_state
 
 __all__ = [
+    "Capabilities",
     "Cloth",
     "Flock",
     "FreeParticles",
@@ -22,6 +23,7 @@ __all__ = [
     "Plane",
     "Sphere",
     "Torus",
+    "capabilities",
     "lift_pairs",
     "linearized_implicit_euler",
     "pack_state",

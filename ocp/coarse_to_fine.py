@@ -33,6 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from models import capabilities
+
 from .problem import KeyframeProblem
 from .solution import Solution
 from .solve import solve
@@ -94,7 +96,7 @@ def space_weights(coarse: KeyframeProblem, fine: KeyframeProblem, method: str = 
     if method not in SPACE_METHODS:
         raise ValueError(f"space must be one of {SPACE_METHODS} or an (n_fine, n_coarse) array, got {method!r}")
     n_c, n_f = coarse.model.n_particles, fine.model.n_particles
-    g_c, g_f = getattr(coarse.model, "grid_shape", None), getattr(fine.model, "grid_shape", None)
+    g_c, g_f = capabilities(coarse.model).grid_shape, capabilities(fine.model).grid_shape
     if method == "auto":
         method = "identity" if n_c == n_f else ("grid" if g_c is not None and g_f is not None else "nearest")
     if method == "identity":

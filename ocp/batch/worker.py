@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from models import capabilities
+
 from ..errors import DivergenceError
 from ..export import Result, save_result
 from ..plotting import save_pictures
@@ -103,7 +105,7 @@ def run_task(task, out: str) -> dict:
             if task.pictures:
                 save_pictures(scenario.problem, result, folder, "result", fps=scenario.output.fps,
                               steps_per_frame=scenario.output.steps_per_frame, faces=scenario.faces,
-                              convergence=True, obstacles=getattr(scenario.model, "obstacles", ()))
+                              convergence=True, obstacles=capabilities(scenario.model).obstacles)
         record.update(result_record(result), result=str(path), time_save=time.perf_counter() - t_save)
     except (ValueError, TypeError, FileNotFoundError, DivergenceError, ArithmeticError, RuntimeError) as exc:
         record["error"] = f"{type(exc).__name__}: {exc}"

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from models import capabilities
+
 from .._files import safe_name
 from ..export import export_plan, export_result, obstacle_meshes
 from ..keyframes import CenterOfMassKeyframe, StateKeyframe
@@ -87,7 +89,7 @@ def cmd_blend(args) -> int:
                     "faces": [] if result.faces is None else np.asarray(result.faces).tolist()},
            "pc2": pc2.name, "frame_start": plan.start_frame, "frame_end": plan.last_frame, "fps": plan.fps,
            "targets": _targets(scenario.problem.keyframes, result.dt, plan),
-           "obstacles": obstacle_meshes(getattr(scenario.model, "obstacles", ()), result.x),
+           "obstacles": obstacle_meshes(capabilities(scenario.model).obstacles, result.x),
            "blend": str(blend.resolve())}
     job_path = blend.with_suffix(".blend.json")
     job_path.write_text(json.dumps(job))

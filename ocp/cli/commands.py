@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from models import capabilities
+
 from .. import codegen, plotting
 from .._checks import suggest
 from .._files import check_regular_file, clean_stale_temporaries, safe_name
@@ -160,7 +162,7 @@ def cmd_export(args) -> int:
     options = {"fps": args.fps, "steps_per_frame": args.steps_per_frame, "start_frame": args.start_frame}
     obstacles = ()
     if args.format == "usd" and isinstance((result.scenario or {}).get("text"), str):
-        obstacles = getattr(_scenario_from_result(result, source).model, "obstacles", ())
+        obstacles = capabilities(_scenario_from_result(result, source).model).obstacles
     paths = export_result(result, args.format, out, up=args.up, obstacles=obstacles, **options)
     if len(paths) == 1:
         say(f"wrote {paths[0]}")
@@ -345,7 +347,7 @@ def _save_pictures(scenario, result: Result, out: Path, stem: str, *, convergenc
     return plotting.save_pictures(scenario.problem, result, out, stem, fps=scenario.output.fps,
                                   steps_per_frame=scenario.output.steps_per_frame,
                                   faces=scenario.faces, convergence=convergence,
-                                  obstacles=getattr(scenario.model, "obstacles", ()))
+                                  obstacles=capabilities(scenario.model).obstacles)
 
 
 # ---------------------------------------------------------------------------- printing

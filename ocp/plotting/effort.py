@@ -14,6 +14,8 @@ import casadi as ca
 import numpy as np
 from matplotlib.figure import Figure
 
+from models import capabilities
+
 from ._motion import motion
 from .figures import save_figure
 from .labels import keyframe_number, keyframes_by_step
@@ -37,9 +39,9 @@ def natural_forces(problem) -> dict:
     has time-only forces (a flock's wander). Either may be missing.
     """
     model, out = problem.model, {}
-    g = getattr(model, "gravity", None)
-    if g is not None and np.linalg.norm(np.asarray(g, float)) > 0:
-        weight = float(np.max(np.asarray(model.masses, float)) * np.linalg.norm(np.asarray(g, float)))
+    g = capabilities(model).gravity
+    if g is not None and np.linalg.norm(g) > 0:
+        weight = float(np.max(np.asarray(model.masses, float)) * np.linalg.norm(g))
         out["weight m·g (heaviest particle)"] = np.full(problem.n_steps, weight)
     if problem.exogenous is not None:
         e = np.asarray(problem.exogenous).T.reshape(problem.n_steps, model.n_particles, model.dim)

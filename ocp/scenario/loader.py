@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from models import capabilities
+
 from .. import _checks
 from .._files import check_regular_file, to_json
 from ..problem import KeyframeProblem
@@ -94,8 +96,7 @@ class Scenario:
     @property
     def faces(self) -> np.ndarray | None:
         """(n_faces, 3) triangle indices of a mesh model (cloth), else None."""
-        faces = getattr(self.model, "faces", None)
-        return None if faces is None else np.asarray(faces, dtype=np.int64)
+        return capabilities(self.model).faces
 
     def solver_options(self, name: str | None = None) -> dict:
         """The options the scenario sets for solver ``name`` (shared ones plus its own table)."""

@@ -13,7 +13,7 @@ import re
 
 import numpy as np
 
-from models import Cloth, Flock, FreeParticles, obstacles
+from models import Cloth, Flock, FreeParticles, capabilities, obstacles
 from models.flock import lattice
 
 from .. import _checks
@@ -189,7 +189,7 @@ class _ClothType(_ModelType):
         if vel.shape != (model.dim,):
             table.fail("velocity", f"[initial_state] velocity must have {model.dim} entries")
         v = np.broadcast_to(vel, x.shape).copy()
-        pinned = np.asarray(getattr(model, "pinned", ()), dtype=int)
+        pinned = capabilities(model).pinned
         if pinned.size:
             v[pinned] = 0.0  # pinned particles never move
         return self._explicit(model, table, x=x + off, v=v)

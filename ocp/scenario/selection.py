@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from models import capabilities
+
 from .. import _checks
 from .locate import _Table
 
@@ -55,7 +57,7 @@ def _selection(table: _Table, model, x0=None) -> np.ndarray | None:
                      f"{table.what} particles")
         if "count" in sub:
             sub.fail("count", f"{sub.what} count goes with nearest = [a point]")
-        shape = getattr(model, "grid_shape", None)
+        shape = capabilities(model).grid_shape
         if shape is None:
             table.fail("particles", f"{table.what} particles = {{rows, cols}} needs a grid model "
                                     "(a cloth made by Cloth.grid)")

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from models import capabilities
+
 from .._buffers import all_finite
 from ..problem import rollout_divergence
 from ..solution import Iterate, Solution, Status
@@ -212,15 +214,14 @@ class Tracker:
         the worst relative residual of the returned rollout in ``stats["linear_residual_max"]``;
         the model warns, naming the step and the fix, where a step missed its tolerance."""
         model, problem = self.problem.model, self.problem
-        residuals = getattr(model, "linear_residuals", None)  # optional part of the model protocol
-        if not callable(residuals) or getattr(model, "linear_solver", None) != "cg" \
-                or getattr(model, "integrator", None) != "implicit_euler":
+        caps = capabilities(model)
+        if not caps.iterative_linear_solve:
             return
         n, d = model.n_particles, model.dim
         forces = problem.controls.apply(problem.shaped_u(u), problem.n_steps, n, d).reshape(problem.n_steps, n * d)
         if problem.exogenous is not None:
             forces = forces + problem.exogenous.T
-        stats["linear_residual_max"] = float(np.max(residuals(traj.q, forces, problem.dt), initial=0.0))
+        stats["linear_residual_max"] = float(np.max(caps.linear_residuals(traj.q, forces, problem.dt), initial=0.0))
 
     def _explain_divergence(self, stats: dict) -> None:
         """Name the step at which the last (non-finite) trial rollout diverged, in ``stats``."""
