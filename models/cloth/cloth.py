@@ -58,17 +58,15 @@ from typing import ClassVar
 
 import casadi as ca
 import numpy as np
-import scipy.sparse as sps
 from numpy.typing import ArrayLike
 
-from .. import _checks, linear_solve
-from ..integrators import SYMMETRIC_SOLVERS, implicit_system, linearized_implicit_euler, symplectic_euler
+from .. import _checks
+from ..integrators import SYMMETRIC_SOLVERS, symplectic_euler
 from . import checks as cloth_checks
-from . import implicit as cloth_implicit
-from . import mesh, springs
+from . import mesh
 from .checks import INTEGRATORS, SPRING_FAMILIES, _set
-from .forces import ClothForces
-from .implicit import ClothBlocks
+from .forces import ClothForces, SpringForceLaw
+from .implicit import ImplicitSolve
 
 __all__ = ["Cloth", "INTEGRATORS", "SPRING_FAMILIES"]
 
@@ -80,7 +78,7 @@ STABILITY_SAFETY = 0.9  # max_stable_dt returns this fraction of the estimated s
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
-class Cloth:
+class Cloth(SpringForceLaw):
     """A mass-spring cloth in 3-D (see the module docstring for the force law).
 
     Build one with :meth:`grid` or :meth:`from_mesh`; the constructor takes
@@ -118,6 +116,8 @@ class Cloth:
     springs : (n_springs, 2) all springs, stretch then shear then bend.
     family : (n_springs,) int, 0 stretch, 1 shear, 2 bend.
     stiffness, damping, rest_lengths : (n_springs,) per spring.
+    The force law as users see it (force, jacobians, energy, spring_lengths, the kernels,
+    n_springs) is :class:`models.cloth.forces.SpringForceLaw`.
     """
 
     rest_positions: ArrayLike
@@ -226,52 +226,28 @@ class Cloth:
     def n_state(self) -> int:
         return 2 * self.n_particles * self.dim
 
-    @property
-    def n_springs(self) -> int:
-        return self.springs.shape[0]
-
     def step_function(self, dt: float) -> ca.Function:
         """The step f(q, u) -> q_next of ``self.integrator`` (see :mod:`models.integrators`)."""
         dt = _checks.real("dt", dt, positive=True)
         if self.integrator == "symplectic_euler":
             return symplectic_euler(self._forces.force, self.masses, self.dim, dt, self.pinned)
-        iterations = self.cg_iteration_count(dt) if self.linear_solver == "cg" else 1
-        blocks = ClothBlocks(self._forces, self.pinned, dt)
-        return linearized_implicit_euler(self._forces.linearize, self.masses, self.dim, dt, self.pinned,
-                                         self.linear_solver, iterations, self.preconditioner, blocks)
+        return self._implicit.step_function(dt)
 
     def condition_estimate(self, dt: float) -> float:
-        """Estimate of κ of the implicit system after Jacobi scaling, from the springs' rest directions
-        (:func:`models.linear_solve.condition_estimate`, :meth:`models.cloth.forces.ClothForces.load_bounds`)."""
-        k, c = self._forces.load_bounds(self.rest_positions, cloth_implicit.STRETCH_ALLOWANCE)
-        return linear_solve.condition_estimate(self.masses, k, c, _checks.real("dt", dt, positive=True))
+        """Estimate of κ of the implicit system after Jacobi scaling (:class:`models.cloth.implicit.ImplicitSolve`)."""
+        return self._implicit.condition_estimate(dt)
 
     def cg_iteration_count(self, dt: float) -> int:
-        """CG iterations per solve: ``cg_iterations``, or enough for ``cg_tolerance`` at
-        :meth:`condition_estimate` (:func:`models.cloth.implicit.iteration_count`)."""
-        if self.cg_iterations is not None:
-            return self.cg_iterations
-        return cloth_implicit.iteration_count(self.condition_estimate(dt), self.cg_tolerance, dt,
-                                              clamped=self.compression == "clamped")
+        """CG iterations per solve: ``cg_iterations``, or enough for ``cg_tolerance`` at :meth:`condition_estimate`."""
+        return self._implicit.iteration_count(dt)
 
     def linear_residuals(self, q, forces, dt: float, warn: bool = True) -> np.ndarray:
         """(n_steps,) residuals ‖b − A Δv‖/‖b‖ of a rollout's implicit steps, q (n_steps+1, n_state)
         the states (``Trajectory.q``), forces (n_steps, n_particles·3) the applied u_n [N]
-        (:func:`models.cloth.implicit.step_residuals`; warns with "cg" above ``cg_tolerance``)."""
+        (:meth:`models.cloth.implicit.ImplicitSolve.residuals`; warns with "cg" above ``cg_tolerance``)."""
         if self.integrator != "implicit_euler":
             raise ValueError("linear_residuals needs integrator='implicit_euler'")
-        dt = _checks.real("dt", dt, positive=True)
-        sys = self._residual_systems.get(dt)
-        if sys is None:  # built once per dt: every solve checks its rollout (ocp's tracker)
-            sys = self._residual_systems[dt] = implicit_system(self._forces.linearize, self.masses, self.dim, dt,
-                                                               self.pinned)
-        return cloth_implicit.step_residuals(sys, q, forces, self.cg_tolerance if warn and self.linear_solver == "cg"
-                                             else None, clamped=self.compression == "clamped")
-
-    @cached_property
-    def _residual_systems(self) -> dict:
-        """dt -> the :class:`models.integrators.ImplicitSystem` that :meth:`linear_residuals` evaluates."""
-        return {}
+        return self._implicit.residuals(q, forces, dt, warn)
 
     def max_stable_dt(self) -> float:
         """Estimate [s] of the largest dt the integrator keeps stable (inf if it needs none).
@@ -294,27 +270,11 @@ class Cloth:
 
     # ------------------------------------------------------------------ helpers
     def index(self, i, j):
-        """Particle index i·cols + j of grid node (i, j) in row i, column j (ints or integer arrays).
-
-        A negative i or j counts from the end, as in Python: −1 is the last row (the
-        free bottom edge of ``Cloth.grid``) or column. Anything outside −rows..rows−1
-        or −cols..cols−1 is a ValueError; it never wraps around onto another row.
-        """
+        """Particle index i·cols + j of grid node (i, j) (ints or integer arrays; −1 is the last row,
+        the free bottom edge of ``Cloth.grid``, or column), as :func:`models.cloth.mesh.grid_index`."""
         if self.grid_shape is None:
             raise ValueError("index(i, j) needs a grid cloth (Cloth.grid)")
-        rows, cols = self.grid_shape
-        out = []
-        for name, value, n, what in (("i", i, rows, "rows"), ("j", j, cols, "columns")):
-            a = np.asarray(value)
-            if a.dtype.kind not in "iu" and not (a.size == 0 and a.dtype.kind == "f"):
-                raise TypeError(f"Cloth.index: {name} must be integers, got {a.dtype} {value!r}")
-            bad = a[(a < -n) | (a >= n)]
-            if bad.size:
-                raise ValueError(f"Cloth.index: {name} = {int(bad.flat[0])} is outside the grid's {n} {what} "
-                                 f"(0..{n - 1}, or -{n}..-1 from the end)")
-            out.append(np.where(a < 0, a + n, a).astype(np.int64))
-        index = out[0] * cols + out[1]
-        return int(index) if index.ndim == 0 else index
+        return mesh.grid_index(self.grid_shape, i, j)
 
     def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
         """x0 = rest_positions (copy) and v0 = 0, each (n_particles, 3)."""
@@ -336,47 +296,10 @@ class Cloth:
                            symmetric=self.linear_solver in SYMMETRIC_SOLVERS, dim=self.dim,
                            compression=self.compression)
 
-    def spring_kernel(self) -> ca.Function:
-        """SX kernel ``(x_a, x_b, v_a, v_b, p) -> f_a`` of one spring, p = [k, c, L₀]; each (3,) [N]."""
-        return springs.spring_kernel(self.dim)
-
-    def spring_linearization_kernel(self, symmetric: bool = False) -> ca.Function:
-        """SX kernel ``(x_a, x_b, v_a, v_b, p) -> (f_a, G_x, G_v)`` of one spring, with this cloth's
-        ``compression`` (:func:`models.cloth.springs.spring_linearization_kernel`)."""
-        return springs.spring_linearization_kernel(self.dim, symmetric, self.compression)
-
-    def particle_kernel(self, linearize: bool = False, symmetric: bool = False) -> ca.Function:
-        """SX kernel ``(x, v) -> f`` (or ``-> (f, J_x, J_v)``) of the drag and obstacle forces on one
-        particle (:meth:`models.cloth.forces.ClothForces.particle_kernel`)."""
-        return self._forces.particle_kernel(linearize, symmetric)
-
-    def force(self, x, v):
-        """Total force F(x, v) [N] (springs, gravity, drag, obstacles; no control).
-
-        With numeric x, v (n_particles, 3) [m], [m/s] it returns (n_particles, 3);
-        with CasADi MX (or SX) flat vectors (n_particles*3,) it returns the expression.
-        """
-        if isinstance(x, (ca.MX, ca.SX)) or isinstance(v, (ca.MX, ca.SX)):
-            return self._forces.force(x, v)
-        return self._forces.numeric_force(x, v)
-
-    def jacobians(self, x, v) -> tuple[sps.csc_matrix, sps.csc_matrix]:
-        """Sparse K = ∂F/∂x [N/m] and D = ∂F/∂v [N s/m], (3n, 3n), at numeric x, v (n, 3).
-
-        These are the matrices the implicit step uses (with "cg" and "ldl",
-        K is the symmetric part of ∂F/∂x; with compression "clamped", K has the clamped
-        transverse stiffness).
-        """
-        return self._forces.numeric_jacobians(x, v)
-
-    def spring_lengths(self, x) -> np.ndarray:
-        """(…, n_springs) lengths |x_b − x_a| [m] of positions x (…, n_particles, 3)."""
-        return springs.spring_lengths(x, self.springs)
-
-    def energy(self, x, v) -> float:
-        """Total energy [J] of numeric x, v (n_particles, 3).
-
-        E = ½ Σ m_i |v_i|² + ½ Σ_s k_s (L_s − L₀_s)² − Σ m_i g·x_i + Σ ψ_obstacle(x_i):
-        kinetic, spring, gravity and obstacle penalty potential (damping and drag dissipate).
-        """
-        return self._forces.energy(x, v)
+    @cached_property
+    def _implicit(self) -> ImplicitSolve:
+        """The implicit step's linear solve (:mod:`models.cloth.implicit`)."""
+        return ImplicitSolve(forces=self._forces, masses=self.masses, pinned=self.pinned,
+                             rest_positions=self.rest_positions, linear_solver=self.linear_solver,
+                             cg_tolerance=self.cg_tolerance, cg_iterations=self.cg_iterations,
+                             preconditioner=self.preconditioner, compression=self.compression)

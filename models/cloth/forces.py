@@ -33,7 +33,7 @@ import scipy.sparse as sps
 from ..kernels import lift_pairs
 from . import springs as spr
 
-__all__ = ["ClothForces"]
+__all__ = ["ClothForces", "SpringForceLaw"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -237,3 +237,63 @@ class ClothForces:
         if omega2 == 0:
             return safety * 2.0 / gamma if gamma > 0 else float("inf")
         return float(safety * (np.sqrt(gamma**2 + 4 * omega2) - gamma) / omega2)
+
+
+class SpringForceLaw:
+    """The force law of a mass-spring model, as its users see it: F, K and D, energy, spring lengths, kernels.
+
+    A mixin of the mass-spring models (:class:`models.Cloth`, :class:`models.Chain`): the class
+    provides ``_forces``, its :class:`ClothForces`. Positions x [m] and velocities v [m/s] are
+    (n_particles, dim) when numeric; forces are in N.
+    """
+
+    _forces: ClothForces
+
+    @property
+    def n_springs(self) -> int:
+        return self._forces.springs.shape[0]
+
+    def spring_kernel(self) -> ca.Function:
+        """SX kernel ``(x_a, x_b, v_a, v_b, p) -> f_a`` of one spring, p = [k, c, L₀]; each (dim,) [N]."""
+        return spr.spring_kernel(self._forces.dim)
+
+    def spring_linearization_kernel(self, symmetric: bool = False) -> ca.Function:
+        """SX kernel ``(x_a, x_b, v_a, v_b, p) -> (f_a, G_x, G_v)`` of one spring, with this model's
+        ``compression`` (:func:`models.cloth.springs.spring_linearization_kernel`)."""
+        return spr.spring_linearization_kernel(self._forces.dim, symmetric, self._forces.compression)
+
+    def particle_kernel(self, linearize: bool = False, symmetric: bool = False) -> ca.Function:
+        """SX kernel ``(x, v) -> f`` (or ``-> (f, J_x, J_v)``) of the drag and obstacle forces on one
+        particle (:meth:`ClothForces.particle_kernel`)."""
+        return self._forces.particle_kernel(linearize, symmetric)
+
+    def force(self, x, v):
+        """Total force F(x, v) [N] (springs, gravity, drag, obstacles; no control).
+
+        With numeric x, v (n_particles, dim) [m], [m/s] it returns (n_particles, dim);
+        with CasADi MX (or SX) flat vectors (n_particles*dim,) it returns the expression.
+        """
+        if isinstance(x, (ca.MX, ca.SX)) or isinstance(v, (ca.MX, ca.SX)):
+            return self._forces.force(x, v)
+        return self._forces.numeric_force(x, v)
+
+    def jacobians(self, x, v) -> tuple[sps.csc_matrix, sps.csc_matrix]:
+        """Sparse K = ∂F/∂x [N/m] and D = ∂F/∂v [N s/m], (dim·n, dim·n), at numeric x, v (n, dim).
+
+        These are the matrices the implicit step uses (with "cg" and "ldl",
+        K is the symmetric part of ∂F/∂x; with compression "clamped", K has the clamped
+        transverse stiffness).
+        """
+        return self._forces.numeric_jacobians(x, v)
+
+    def spring_lengths(self, x) -> np.ndarray:
+        """(…, n_springs) lengths |x_b − x_a| [m] of positions x (…, n_particles, dim)."""
+        return spr.spring_lengths(x, self._forces.springs)
+
+    def energy(self, x, v) -> float:
+        """Total energy [J] of numeric x, v (n_particles, dim).
+
+        E = ½ Σ m_i |v_i|² + ½ Σ_s k_s (L_s − L₀_s)² − Σ m_i g·x_i + Σ ψ_obstacle(x_i):
+        kinetic, spring, gravity and obstacle penalty potential (damping and drag dissipate).
+        """
+        return self._forces.energy(x, v)

@@ -58,13 +58,14 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
-from .. import linear_solve
+from .. import _checks, linear_solve
+from ..integrators import implicit_system, linearized_implicit_euler
 from ..kernels import scatter_matrix
 from ..linear_solve import Operator
 from . import springs as spr
 from .forces import ClothForces
 
-__all__ = ["STRETCH_ALLOWANCE", "ClothBlocks", "iteration_count", "step_residuals"]
+__all__ = ["STRETCH_ALLOWANCE", "ClothBlocks", "ImplicitSolve", "iteration_count", "step_residuals"]
 
 #: Factor on the springs' rest-direction stiffness in the condition estimate: room for the
 #: transverse stiffness k (1 − L₀/L) of springs stretched by up to 25 %.
@@ -214,7 +215,7 @@ def iteration_count(kappa: float, rtol: float, dt: float, clamped: bool = False)
         warnings.warn(f"the implicit system is stiff (condition estimate {kappa:.3g} at dt={dt:g} s): CG needs "
                       f"{n} iterations per solve for cg_tolerance={rtol:g}, where a direct solve may be cheaper "
                       "(for cloth up to about 30×30). Use linear_solver='ldl', a smaller dt, or set cg_iterations"
-                      + advice, RuntimeWarning, stacklevel=4)
+                      + advice, RuntimeWarning, stacklevel=5)
     return n
 
 
@@ -238,5 +239,61 @@ def step_residuals(system, q, forces, tol: float | None, clamped: bool = False) 
         warnings.warn(f"the CG solve of step {worst} reached a relative residual {r[worst]:.2e} > "
                       f"cg_tolerance={tol:g} ({int(np.sum(r > tol))} of {r.size} steps miss it). Raise "
                       "cg_iterations, use a smaller dt, preconditioner='block_jacobi' or linear_solver='ldl'"
-                      + advice, RuntimeWarning, stacklevel=3)
+                      + advice, RuntimeWarning, stacklevel=4)
     return r
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class ImplicitSolve:
+    """The linear solve of a cloth's implicit step: its Function, the CG iteration count, the residual check.
+
+    forces : the cloth's :class:`models.cloth.forces.ClothForces`.  masses : (n_particles,) [kg].
+    pinned : (k,) int pinned particles.  rest_positions : (n_particles, dim) [m] (condition estimate).
+    linear_solver, cg_tolerance, cg_iterations, preconditioner, compression : as for :class:`models.Cloth`.
+    """
+
+    forces: ClothForces
+    masses: np.ndarray
+    pinned: np.ndarray
+    rest_positions: np.ndarray
+    linear_solver: str
+    cg_tolerance: float
+    cg_iterations: int | None
+    preconditioner: str
+    compression: str
+
+    def step_function(self, dt: float) -> ca.Function:
+        """The step f(q, u) -> q_next: :func:`models.integrators.linearized_implicit_euler` of this system."""
+        iterations = self.iteration_count(dt) if self.linear_solver == "cg" else 1
+        return linearized_implicit_euler(self.forces.linearize, self.masses, self.forces.dim, dt, self.pinned,
+                                         self.linear_solver, iterations, self.preconditioner,
+                                         ClothBlocks(self.forces, self.pinned, dt))
+
+    def condition_estimate(self, dt: float) -> float:
+        """κ of the system after Jacobi scaling, from the springs' rest directions
+        (:func:`models.linear_solve.condition_estimate`, :meth:`ClothForces.load_bounds`)."""
+        k, c = self.forces.load_bounds(self.rest_positions, STRETCH_ALLOWANCE)
+        return linear_solve.condition_estimate(self.masses, k, c, _checks.real("dt", dt, positive=True))
+
+    def iteration_count(self, dt: float) -> int:
+        """``cg_iterations``, or enough for ``cg_tolerance`` at :meth:`condition_estimate` (:func:`iteration_count`)."""
+        if self.cg_iterations is not None:
+            return self.cg_iterations
+        return iteration_count(self.condition_estimate(dt), self.cg_tolerance, dt,
+                               clamped=self.compression == "clamped")
+
+    def residuals(self, q, forces, dt: float, warn: bool = True) -> np.ndarray:
+        """(n_steps,) ‖b − A Δv‖/‖b‖ of a rollout's steps (:func:`step_residuals`; warns, with "cg",
+        above ``cg_tolerance``). The system is built once per dt: every solve checks its rollout."""
+        dt = _checks.real("dt", dt, positive=True)
+        sys = self._systems.get(dt)
+        if sys is None:
+            sys = self._systems[dt] = implicit_system(self.forces.linearize, self.masses, self.forces.dim, dt,
+                                                      self.pinned)
+        tol = self.cg_tolerance if warn and self.linear_solver == "cg" else None
+        return step_residuals(sys, q, forces, tol, clamped=self.compression == "clamped")
+
+    @cached_property
+    def _systems(self) -> dict:
+        """dt -> the :class:`models.integrators.ImplicitSystem` that :meth:`residuals` evaluates."""
+        return {}

@@ -34,8 +34,8 @@ import numpy as np
 
 from .. import _checks
 
-__all__ = ["MeshTopology", "grid_faces", "grid_positions", "grid_springs", "index_rows", "lumped_masses",
-           "mesh_topology"]
+__all__ = ["MeshTopology", "grid_faces", "grid_index", "grid_positions", "grid_springs", "index_rows",
+           "lumped_masses", "mesh_topology"]
 
 BEND_MAX_TURN = np.deg2rad(45.0)  # [rad] a bend spring continues an edge by turning less than this
 MIN_SCALE = 1e-300  # [m] floor of a mesh's extent, so that the relative tolerance below stays defined
@@ -50,6 +50,28 @@ def index_rows(name: str, value, n: int, width: int) -> np.ndarray:
     if arr.ndim != 2 or arr.shape[1] != width:
         raise ValueError(f"{name} must have shape (k, {width}), got {arr.shape}")
     return _checks.indices(name, arr, n, unique=False).reshape(arr.shape)
+
+
+def grid_index(grid_shape: tuple[int, int], i, j):
+    """Particle index i·cols + j of grid node (i, j) in row i, column j (ints or integer arrays).
+
+    A negative i or j counts from the end, as in Python: −1 is the last row or column.
+    Anything outside −rows..rows−1 or −cols..cols−1 is a ValueError; it never wraps
+    around onto another row. Returns an int for scalar i, j, else an int64 array.
+    """
+    rows, cols = grid_shape
+    out = []
+    for name, value, n, what in (("i", i, rows, "rows"), ("j", j, cols, "columns")):
+        a = np.asarray(value)
+        if a.dtype.kind not in "iu" and not (a.size == 0 and a.dtype.kind == "f"):
+            raise TypeError(f"Cloth.index: {name} must be integers, got {a.dtype} {value!r}")
+        bad = a[(a < -n) | (a >= n)]
+        if bad.size:
+            raise ValueError(f"Cloth.index: {name} = {int(bad.flat[0])} is outside the grid's {n} {what} "
+                             f"(0..{n - 1}, or -{n}..-1 from the end)")
+        out.append(np.where(a < 0, a + n, a).astype(np.int64))
+    index = out[0] * cols + out[1]
+    return int(index) if index.ndim == 0 else index
 
 
 def _pairs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
