@@ -4,6 +4,7 @@ This package imports nothing from :mod:`ocp`. The protocol every model meets and
 the state layout are documented in :mod:`models.protocol`.
 """
 
+from .chain import Chain
 from .cloth import Cloth
 from .flock import Flock
 from .free_particles import FreeParticles
@@ -14,6 +15,7 @@ from .protocol import Capabilities, ParticleModel, capabilities, pack_state, unp
 
 __all__ = [
     "Capabilities",
+    "Chain",
     "Cloth",
     "Flock",
     "FreeParticles",
