@@ -98,7 +98,7 @@ def run_task(task, out: str) -> dict:
             solution = solve(scenario.problem, solver, u0=u0)
             t_save = time.perf_counter()
             result = Result.from_solution(solution, dt=scenario.problem.dt, metadata=scenario.record(),
-                                          faces=scenario.faces)
+                                          faces=scenario.faces, edges=scenario.edges)
             result = dataclasses.replace(result, stats=dict(result.stats, batch=task.identity()))
             folder = Path(out) / task.name
             path = save_result(result, folder / "result.npz")
@@ -139,7 +139,8 @@ class _PeriodicSave:
                                           solver=self.task.solver or scenario.solver_name, history=self.history,
                                           history_time=self.times, iterations=max(len(self.history) - 1, 0),
                                           wall_time=self.times[-1], stats={"batch": self.task.identity()},
-                                          metadata=scenario.record(), faces=scenario.faces)
+                                          metadata=scenario.record(), faces=scenario.faces,
+                                          edges=scenario.edges)
             save_result(result, self.path)
             self.last = time.perf_counter()
 

@@ -86,7 +86,8 @@ def cmd_blend(args) -> int:
     plan = export_plan(result, **options)
     scenario = _scenario_from_result(result, source)
     job = {"mesh": {"name": name, "vertices": _xyz(result.x[0]).tolist(),
-                    "faces": [] if result.faces is None else np.asarray(result.faces).tolist()},
+                    "faces": [] if result.faces is None else np.asarray(result.faces).tolist(),
+                    "edges": [] if result.edges is None else np.asarray(result.edges).tolist()},
            "pc2": pc2.name, "frame_start": plan.start_frame, "frame_end": plan.last_frame, "fps": plan.fps,
            "targets": _targets(scenario.problem.keyframes, result.dt, plan),
            "obstacles": obstacle_meshes(capabilities(scenario.model).obstacles, result.x),

@@ -3,7 +3,8 @@
 Not imported by ``ocp``: Blender's own Python runs it, and it reads only the JSON
 job that :mod:`ocp.cli.blend` writes (data, never code):
 
-* ``mesh``: {"name", "vertices" (P, 3) at step 0 [m], "faces" (F, 3) or []};
+* ``mesh``: {"name", "vertices" (P, 3) at step 0 [m], "faces" (F, 3) or [], "edges" (E, 2)
+  or [] (the links of a line-linked model, a chain: loose mesh edges; optional)};
 * ``pc2``: the point cache beside the .blend (a file name, loaded relative to it);
 * ``frame_start``, ``frame_end``, ``fps``: the scene's frame range and rate;
 * ``targets``: [{"name", "kind" ("point", "points" or "outline"), "points" (M, 3) or
@@ -34,7 +35,8 @@ def main(job_path: str) -> None:
     scene.render.fps, scene.render.fps_base = max(int(round(fps)), 1), max(int(round(fps)), 1) / fps
     mesh_job = job["mesh"]
     mesh = bpy.data.meshes.new(mesh_job["name"])
-    mesh.from_pydata([tuple(v) for v in mesh_job["vertices"]], [], [tuple(f) for f in mesh_job["faces"]])
+    mesh.from_pydata([tuple(v) for v in mesh_job["vertices"]], [tuple(e) for e in mesh_job.get("edges", [])],
+                     [tuple(f) for f in mesh_job["faces"]])
     mesh.update()
     obj = bpy.data.objects.new(mesh_job["name"], mesh)
     scene.collection.objects.link(obj)

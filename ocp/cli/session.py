@@ -47,8 +47,9 @@ def provenance(scenario) -> dict:
 
     metadata : ``scenario.record()`` (its TOML text, name, smoke setting and frame settings).
     faces : (n_faces, 3) triangles of a mesh model, else None.
+    edges : (n_edges, 2) links of a line-linked model, else None.
     """
-    return {"metadata": scenario.record(), "faces": scenario.faces}
+    return {"metadata": scenario.record(), "faces": scenario.faces, "edges": scenario.edges}
 
 
 @contextlib.contextmanager

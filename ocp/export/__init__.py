@@ -5,6 +5,7 @@
 * :mod:`ocp.export.result_file` — reading a result file that nobody vouches for;
 * :mod:`ocp.export.formats` — frames (:func:`plan_frames`) and the PC2, MDD, OBJ and
   npz writers, :func:`export_result`;
+* :mod:`ocp.export.links` — faces and links as checked index rows, links as runs (:func:`polylines`);
 * :mod:`ocp.export.usd` — USD (needs the ``usd`` extra).
 """
 
@@ -24,6 +25,7 @@ from .formats import (
     write_obj_sequence,
     write_pc2,
 )
+from .links import polylines
 from .results import Result, load_result, save_result
 
 __all__ = [
@@ -38,6 +40,7 @@ __all__ = [
     "load_result",
     "obstacle_meshes",
     "plan_frames",
+    "polylines",
     "sample_motion",
     "save_result",
     "write_mdd",

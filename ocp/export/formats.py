@@ -41,12 +41,14 @@ MDD (big-endian)::
 
 OBJ sequence: one ``NAME_####.obj`` per frame (numbered from the start frame)
 with ``v x y z`` lines; a cloth adds its triangles as ``f`` lines (1-based), a
-flock lists its vertices as points (``p`` line).
+line-linked model (a chain: ``edges``) its links as polylines (``l`` lines, one per
+:func:`ocp.export.links.polylines` run, which Blender imports as mesh edges), and a flock lists its
+vertices as points (``p`` line).
 
 npz: ``x``, ``v`` (S, P, dim) [m], [m/s]; ``steps`` (S,) the step at or before each
 frame; ``times`` (S,) frame times k / fps [s]; ``sim_times`` (S,) the simulation
-time shown [s]; ``fps``; ``dt``; ``speed``; and ``faces`` (F, 3) for a cloth. Loads
-with ``allow_pickle=False``.
+time shown [s]; ``fps``; ``dt``; ``speed``; ``faces`` (F, 3) for a cloth and ``edges``
+(E, 2) for a line-linked model. Loads with ``allow_pickle=False``.
 
 USD (:mod:`ocp.export.usd`, needs the ``usd`` extra): see there.
 
@@ -62,6 +64,7 @@ import numpy as np
 
 from .. import _checks
 from .._files import atomic_write, safe_name
+from .links import index_rows, polylines
 from .results import Result
 
 __all__ = ["FORMATS", "FramePlan", "frame_steps", "frame_positions", "plan_frames", "sample_motion", "write_pc2",
@@ -183,11 +186,13 @@ def write_mdd(path, positions, *, fps: float) -> Path:
 
 
 def write_obj_sequence(folder, positions, faces=None, *, name: str = "frame",
-                       first: int = 1, up: str = "z") -> list[Path]:
+                       first: int = 1, up: str = "z", edges=None) -> list[Path]:
     """One OBJ file per frame, ``folder/NAME_####.obj`` numbered from ``first``.
 
-    faces : (F, 3) 0-based triangle indices (written 1-based as ``f`` lines), or
-    None to write the vertices as one ``p`` (points) element.
+    faces : (F, 3) 0-based triangle indices (written 1-based as ``f`` lines).
+    edges : (E, 2) 0-based particle pairs, the links of a line-linked model, written
+        1-based as ``l`` polylines (:func:`ocp.export.links.polylines`).
+    With neither, the vertices are written as one ``p`` (points) element.
     up : "z" writes (x, y, z) as given; "y" writes (x, z, −y), the OBJ convention
     Blender's importer assumes by default.
     """
@@ -198,12 +203,13 @@ def write_obj_sequence(folder, positions, faces=None, *, name: str = "frame",
         pos = np.stack([pos[:, :, 0], pos[:, :, 2], -pos[:, :, 1]], axis=2)
     folder = Path(folder)
     n_points = pos.shape[1]
+    faces, edges = index_rows("faces", faces, n_points, 3), index_rows("edges", edges, n_points, 2)
+    tail = ""
     if faces is not None:
-        faces = np.asarray(faces, dtype=np.int64)
-        if faces.ndim != 2 or faces.shape[1] != 3 or faces.min() < 0 or faces.max() >= n_points:
-            raise ValueError(f"faces must be (F, 3) indices in 0..{n_points - 1}, got shape {faces.shape}")
-        tail = "".join(f"f {a} {b} {c}\n" for a, b, c in faces + 1)
-    else:
+        tail += "".join(f"f {a} {b} {c}\n" for a, b, c in faces + 1)
+    if edges is not None:
+        tail += "".join("l " + " ".join(str(i) for i in line + 1) + "\n" for line in polylines(edges))
+    if faces is None and edges is None:
         tail = "p " + " ".join(str(i) for i in range(1, n_points + 1)) + "\n"
     digits = max(4, len(str(first + pos.shape[0] - 1)))
     paths = []
@@ -220,7 +226,7 @@ def write_obj_sequence(folder, positions, faces=None, *, name: str = "frame",
 
 
 def write_npz(path, x, v=None, *, dt: float, fps: float, steps_per_frame: int | None = 1, faces=None,
-              plan: FramePlan | None = None) -> Path:
+              plan: FramePlan | None = None, edges=None) -> Path:
     """Frames of x (and v) (n_steps+1, P, dim) as an npz (see module docstring).
 
     plan : the frames (default :func:`plan_frames` of fps and steps_per_frame; None: real time).
@@ -235,6 +241,8 @@ def write_npz(path, x, v=None, *, dt: float, fps: float, steps_per_frame: int | 
         arrays["v"] = sample_motion(v, dt, plan.times)
     if faces is not None:
         arrays["faces"] = np.asarray(faces, dtype=np.int64)
+    if edges is not None:
+        arrays["edges"] = np.asarray(edges, dtype=np.int64)
     with atomic_write(path) as f:
         np.savez(f, **arrays)
     return Path(path)
@@ -284,18 +292,19 @@ def export_result(result: Result, format: str, out, *, fps: float | None = None,
     out.mkdir(parents=True, exist_ok=True)
     if format == "npz":
         return [write_npz(out / f"{name}.npz", result.x, result.v, dt=result.dt, fps=plan.fps,
-                          faces=result.faces, plan=plan)]
+                          faces=result.faces, plan=plan, edges=result.edges)]
     pos = _positions(sample_motion(_xyz(result.x), result.dt, plan.times))
     if format == "usd":
         from .usd import write_usd  # optional dependency (usd-core)
         return [write_usd(out / f"{name}.usd", pos, fps=plan.fps, start_frame=plan.start_frame, name=name,
-                          faces=result.faces, obstacles=obstacle_meshes(obstacles, result.x))]
+                          faces=result.faces, edges=result.edges, obstacles=obstacle_meshes(obstacles, result.x))]
     padded = np.concatenate([np.repeat(pos[:1], plan.start_frame, axis=0), pos])  # Blender: frame F is sample F
     if format == "pc2":
         return [write_pc2(out / f"{name}.pc2", padded, start_frame=0.0)]
     if format == "mdd":
         return [write_mdd(out / f"{name}.mdd", padded, fps=plan.fps)]
-    return write_obj_sequence(out / f"{name}_obj", pos, result.faces, name=name, first=plan.start_frame, up=up)
+    return write_obj_sequence(out / f"{name}_obj", pos, result.faces, name=name, first=plan.start_frame, up=up,
+                              edges=result.edges)
 
 
 def export_plan(result: Result, *, fps: float | None = None, steps_per_frame: int | None = None,

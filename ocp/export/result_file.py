@@ -12,7 +12,7 @@ from anyone (a shared folder, a download), so nothing in it is trusted:
 * the JSON metadata must be an object of at most :data:`MAX_DEPTH` levels with
   every key the format needs, each of the right type and range (dt finite > 0,
   status a known name, counts non-negative integers, …);
-* the arrays must be real floats (faces: integers) with consistent shapes;
+* the arrays must be real floats (faces, edges: integers) with consistent shapes;
 * the checksum (:func:`result_checksum`) covers the arrays *and* the metadata, so
   an edited field is refused as damage. It is not a signature: whoever can write a
   file can recompute it. That is why every field is validated as well, and why
@@ -50,8 +50,9 @@ __all__ = ["FORMAT", "FORMAT_VERSION", "MAX_DEPTH", "MAX_MEMBERS", "MAX_RESULT_B
 FORMAT = "keyframe-ocp-result"
 #: 2: the checksum covers the metadata too. 1: arrays only (still read).
 FORMAT_VERSION = 2
-ARRAYS = ("u", "x", "v", "keyframe_errors", "history", "history_time", "faces")
-_FLOAT_ARRAYS = ARRAYS[:-1]
+ARRAYS = ("u", "x", "v", "keyframe_errors", "history", "history_time", "faces", "edges")
+_FLOAT_ARRAYS = ARRAYS[:-2]
+_INDEX_ARRAYS = {"faces": 3, "edges": 2}  # optional: particle indices, this many per row
 #: Uncompressed bytes of all members together that a result file may hold (2 GiB), unless
 #: ``$OCP_MAX_RESULT_BYTES`` says otherwise.
 MAX_RESULT_BYTES = 2 << 30
@@ -216,7 +217,7 @@ def _check_checksum(meta: dict, arrays: dict) -> None:
 
 # ---------------------------------------------------------------------------- validation
 def _check_arrays(meta: dict, arrays: dict) -> None:
-    missing = [k for k in ARRAYS if k != "faces" and k not in arrays]
+    missing = [k for k in _FLOAT_ARRAYS if k not in arrays]
     if missing:
         raise _Damaged(f"result file lacks arrays {missing}")
     for name in _FLOAT_ARRAYS:
@@ -236,12 +237,14 @@ def _check_arrays(meta: dict, arrays: dict) -> None:
     if arrays["history"].shape != arrays["history_time"].shape:
         raise _Damaged(f"arrays 'history' {arrays['history'].shape} and 'history_time' "
                        f"{arrays['history_time'].shape} must have the same length")
-    faces = arrays.get("faces")
-    if faces is not None:
-        if faces.dtype.kind not in "iu" or faces.ndim != 2 or faces.shape[1] != 3:
-            raise _Damaged(f"array 'faces' must be (n_faces, 3) integers, got {faces.dtype} {faces.shape}")
-        if faces.size and (faces.min() < 0 or faces.max() >= x.shape[1]):
-            raise _Damaged(f"array 'faces' has particle indices outside 0..{x.shape[1] - 1}")
+    for name, width in _INDEX_ARRAYS.items():
+        rows = arrays.get(name)
+        if rows is None:
+            continue
+        if rows.dtype.kind not in "iu" or rows.ndim != 2 or rows.shape[1] != width:
+            raise _Damaged(f"array {name!r} must be (n_{name}, {width}) integers, got {rows.dtype} {rows.shape}")
+        if rows.size and (rows.min() < 0 or rows.max() >= x.shape[1]):
+            raise _Damaged(f"array {name!r} has particle indices outside 0..{x.shape[1] - 1}")
     expected = {"n_steps": x.shape[0] - 1, "n_particles": x.shape[1], "dim": x.shape[2], "u_shape": list(u.shape)}
     for key, value in expected.items():
         if key in meta and meta[key] != value:

@@ -9,6 +9,7 @@ A result file ``NAME.npz`` holds plain numeric arrays and one JSON document:
 ``history``               (n_history,) objective φ at the start and after each iteration
 ``history_time``          (n_history,) wall time of each history entry [s]
 ``faces`` (cloth only)    (n_faces, 3) triangle indices
+``edges`` (linked only)   (n_edges, 2) particle index pairs of a line-linked model (a chain)
 ``metadata``              0-d unicode array: the JSON document below
 ========================  ===================================================
 
@@ -71,6 +72,7 @@ class Result:
         or {} for a result not made from a scenario.
     output : {"fps", "steps_per_frame", "start_frame"}, or {}.
     faces : (n_faces, 3) triangles for a mesh model, else None.
+    edges : (n_edges, 2) links of a line-linked model (``edges`` of :mod:`models.protocol`), else None.
     sessions : one entry per solve that contributed (solver, status, iterations, wall_time).
     created : ISO time of writing.
     """
@@ -92,6 +94,7 @@ class Result:
     scenario: dict = field(default_factory=dict)
     output: dict = field(default_factory=dict)
     faces: np.ndarray | None = None
+    edges: np.ndarray | None = None
     sessions: tuple = ()
     created: str = ""
 
@@ -105,7 +108,7 @@ class Result:
         return self.status != "RUNNING"
 
     @classmethod
-    def from_solution(cls, solution, *, dt: float, metadata: dict | None = None, faces=None,
+    def from_solution(cls, solution, *, dt: float, metadata: dict | None = None, faces=None, edges=None,
                       previous: Result | None = None) -> Result:
         """A result from an :class:`ocp.Solution`.
 
@@ -113,6 +116,7 @@ class Result:
         metadata : {"scenario": {...}, "output": {...}}, what the result keeps of its
             scenario (``Scenario.record()``); None for a result made from a script.
         faces : (n_faces, 3) triangles of a mesh model, else None.
+        edges : (n_edges, 2) links of a line-linked model, else None.
         previous : the result this solve was warm-started from; its history,
             counts and sessions are prepended.
         """
@@ -126,16 +130,16 @@ class Result:
                    objective=float(solution.objective),
                    keyframe_errors=np.asarray(solution.keyframe_errors, float),
                    status=solution.status.name, solver=solution.solver, stats=to_json(solution.stats),
-                   faces=faces, **_records(metadata), **merged)
+                   faces=faces, edges=edges, **_records(metadata), **merged)
 
     @classmethod
     def from_controls(cls, problem, u, *, status: str = "SIMULATED", solver: str = "",
                       history=(), history_time=(), iterations: int = 0, n_evaluations: int = 0,
                       wall_time: float = 0.0, stats=None, metadata: dict | None = None, faces=None,
-                      previous: Result | None = None) -> Result:
+                      edges=None, previous: Result | None = None) -> Result:
         """A result from controls alone: simulate the :class:`ocp.KeyframeProblem` under u (zeros if None).
 
-        metadata, faces, previous : as for :meth:`from_solution`.
+        metadata, faces, edges, previous : as for :meth:`from_solution`.
         """
         u = problem.shaped_u(u)
         traj = problem.simulate(u)
@@ -143,7 +147,8 @@ class Result:
                                  n_evaluations=n_evaluations, wall_time=wall_time)
         return cls(u=u, x=traj.x, v=traj.v, dt=float(problem.dt), objective=problem.objective(u),
                    keyframe_errors=problem.keyframe_errors(trajectory=traj), status=status, solver=solver,
-                   stats=to_json(stats or {}), faces=faces, **_records(metadata), **merged)
+                   stats=to_json(stats or {}), faces=faces, edges=edges, **_records(metadata),
+                   **merged)
 
     def metadata(self) -> dict:
         """The JSON document (without the checksum)."""
@@ -163,6 +168,8 @@ class Result:
                "history": self.history, "history_time": self.history_time}
         if self.faces is not None:
             out["faces"] = np.asarray(self.faces, dtype=np.int64)
+        if self.edges is not None:
+            out["edges"] = np.asarray(self.edges, dtype=np.int64)
         return {k: np.ascontiguousarray(v) for k, v in out.items()}
 
 
@@ -247,5 +254,5 @@ def load_result(path) -> Result:
                   status=meta["status"], solver=meta["solver"], iterations=meta["iterations"],
                   n_evaluations=meta["n_evaluations"], wall_time=meta["wall_time"],
                   stats=meta.get("stats", {}), scenario=meta.get("scenario", {}),
-                  output=meta.get("output", {}), faces=arrays.get("faces"),
+                  output=meta.get("output", {}), faces=arrays.get("faces"), edges=arrays.get("edges"),
                   sessions=tuple(meta.get("sessions", ())), created=meta.get("created", ""))

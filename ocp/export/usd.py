@@ -2,12 +2,17 @@
 
 A cloth (``faces`` given) becomes a ``UsdGeomMesh`` ``/Root/<name>`` with its
 triangles (``faceVertexCounts`` 3, ``faceVertexIndices``) and time-sampled
-``points``; a flock becomes a ``UsdGeomPoints`` with time-sampled ``points`` and a
-constant ``widths``. Frame k is time code ``start_frame + k``; the stage's
-``timeCodesPerSecond`` and ``framesPerSecond`` are the export's fps and its
-start/end time codes the first and last frame, so Blender, Houdini, usdview and
-Omniverse play it at the right speed. ``upAxis`` is Z (the simulation's) and
-``metersPerUnit`` 1. Install the extra with ``pip install ".[usd]"``.
+``points``; a line-linked model (a chain: ``edges`` given) becomes a
+``UsdGeomBasisCurves`` of type linear, one curve per run of its links
+(:func:`ocp.export.links.polylines`: ``curveVertexCounts``, time-sampled ``points`` in
+run order, which for a chain 0–1–…–(n−1) is the particle order) and constant
+``widths`` (Blender imports it as a curve, usdview draws it as lines; with
+``faces`` too the links are a second prim ``/Root/<name>_links``); a flock
+becomes a ``UsdGeomPoints`` with time-sampled ``points`` and a constant ``widths``.
+Frame k is time code ``start_frame + k``; the stage's ``timeCodesPerSecond`` and
+``framesPerSecond`` are the export's fps and its start/end time codes the first and
+last frame, so Blender, Houdini, usdview and Omniverse play it at the right speed.
+``upAxis`` is Z (the simulation's) and ``metersPerUnit`` 1. Install the extra with ``pip install ".[usd]"``.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .._files import atomic_path
+from .links import index_rows, polylines
 
 __all__ = ["usd_available", "write_usd"]
 
@@ -33,11 +39,13 @@ def usd_available() -> bool:
 
 
 def write_usd(path, positions, *, fps: float, start_frame: int = 1, faces=None, name: str = "particles",
-              width: float | None = None, obstacles=()) -> Path:
+              width: float | None = None, obstacles=(), edges=None) -> Path:
     """Write (S, P, 3) positions [m] as a USD stage (.usd, .usda or .usdc by suffix); returns the path.
 
-    faces : (F, 3) 0-based triangles of a cloth, or None for points.
-    width : point diameter [m] of a flock (default 2 % of the motion's extent).
+    faces : (F, 3) 0-based triangles of a cloth, or None.
+    edges : (E, 2) 0-based particle pairs, the links of a line-linked model, or None.
+        With neither the particles are points.
+    width : point (or curve) diameter [m] (default 2 % of the motion's extent).
     obstacles : static meshes {"name", "vertices" (V, 3) [m], "faces" (F, k)} written under
         /Root/obstacles (:func:`ocp.export.obstacle_meshes` makes them from a model's obstacles).
     """
@@ -50,6 +58,9 @@ def write_usd(path, positions, *, fps: float, start_frame: int = 1, faces=None, 
         raise ValueError(f"positions must be (n_frames, n_points, 3), got shape {pos.shape}")
     if not np.all(np.isfinite(pos)):
         raise ValueError("positions contain NaN or inf; nothing was written")
+    faces, edges = index_rows("faces", faces, pos.shape[1], 3), index_rows("edges", edges, pos.shape[1], 2)
+    extent = float(np.ptp(pos.reshape(-1, 3), axis=0).max()) or 1.0
+    w = float(width if width is not None else 0.02 * extent)
     path = Path(path)
     with atomic_path(path) as tmp:
         layer_path = f"{tmp}.layer{path.suffix or '.usd'}"  # USD writes a new file of its own
@@ -63,24 +74,29 @@ def write_usd(path, positions, *, fps: float, start_frame: int = 1, faces=None, 
         root = UsdGeom.Xform.Define(stage, "/Root")
         stage.SetDefaultPrim(root.GetPrim())
         prim_path = Sdf.Path("/Root").AppendChild(_identifier(name))
+        prims = []  # (geom, the particles its points are, in order)
         if faces is not None:
-            faces = np.asarray(faces, dtype=np.int64)
             geom = UsdGeom.Mesh.Define(stage, prim_path)
             geom.CreateFaceVertexCountsAttr(Vt.IntArray([3] * len(faces)))
             geom.CreateFaceVertexIndicesAttr(Vt.IntArray([int(i) for i in faces.ravel()]))
             geom.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-        else:
+            prims.append((geom, slice(None)))
+        if edges is not None:
+            runs = polylines(edges)
+            curves = UsdGeom.BasisCurves.Define(stage, prim_path if faces is None else
+                                                Sdf.Path(f"{prim_path}_links"))
+            curves.CreateTypeAttr(UsdGeom.Tokens.linear)
+            curves.CreateCurveVertexCountsAttr(Vt.IntArray([len(r) for r in runs]))
+            order = np.concatenate(runs) if runs else np.zeros(0, dtype=np.int64)
+            curves.CreateWidthsAttr(Vt.FloatArray([w] * order.size))
+            curves.SetWidthsInterpolation(UsdGeom.Tokens.vertex)
+            prims.append((curves, order))
+        if not prims:
             geom = UsdGeom.Points.Define(stage, prim_path)
-            extent = float(np.ptp(pos.reshape(-1, 3), axis=0).max()) or 1.0
-            w = float(width if width is not None else 0.02 * extent)
             geom.CreateWidthsAttr(Vt.FloatArray([w] * pos.shape[1]))
-        points = geom.CreatePointsAttr()
-        extent_attr = geom.CreateExtentAttr()
-        for k, frame in enumerate(pos):
-            t = Usd.TimeCode(float(start_frame + k))
-            points.Set(Vt.Vec3fArray.FromNumpy(frame), t)
-            lo, hi = frame.min(axis=0), frame.max(axis=0)
-            extent_attr.Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]), t)
+            prims.append((geom, slice(None)))
+        for geom, which in prims:
+            _time_sampled_points(geom, pos[:, which], start_frame)
         if obstacles:
             UsdGeom.Scope.Define(stage, "/Root/obstacles")
             for ob in obstacles:
@@ -100,6 +116,18 @@ def write_usd(path, positions, *, fps: float, start_frame: int = 1, faces=None, 
         finally:
             Path(layer_path).unlink(missing_ok=True)
     return path
+
+
+def _time_sampled_points(geom, pos: np.ndarray, start_frame: int) -> None:
+    """``points`` and ``extent`` of ``geom`` at time code start_frame + k from pos (S, P, 3) [m]."""
+    from pxr import Gf, Usd, Vt
+    points = geom.CreatePointsAttr()
+    extent_attr = geom.CreateExtentAttr()
+    for k, frame in enumerate(pos):
+        t = Usd.TimeCode(float(start_frame + k))
+        points.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(frame)), t)
+        lo, hi = (frame.min(axis=0), frame.max(axis=0)) if frame.size else (np.zeros(3), np.zeros(3))
+        extent_attr.Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]), t)
 
 
 def _identifier(name: str) -> str:

@@ -98,6 +98,11 @@ class Scenario:
         """(n_faces, 3) triangle indices of a mesh model (cloth), else None."""
         return capabilities(self.model).faces
 
+    @property
+    def edges(self) -> np.ndarray | None:
+        """(n_edges, 2) particle pairs of a line-linked model (a chain), else None."""
+        return capabilities(self.model).edges
+
     def solver_options(self, name: str | None = None) -> dict:
         """The options the scenario sets for solver ``name`` (shared ones plus its own table)."""
         name = name or self.solver_name
