@@ -17,6 +17,7 @@ pictures are always at hand.
 * :mod:`.labels`: keyframe numbers (#1, #2, … in given order), error units, solver names.
 * :mod:`.animation`: :func:`animate`, :func:`ffmpeg_path`, :func:`mp4_available`.
 * :mod:`.draw`: keyframe targets and obstacle surfaces on an axis.
+* :mod:`.links`: the links (``edges``) of a line-linked model, a chain, as lines.
 * :func:`save_pictures` (here): every picture of a solve or a simulation.
 """
 
@@ -25,6 +26,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+
+from models import capabilities
 
 from ._motion import motion
 from .animation import animate, ffmpeg_path, mp4_available
@@ -52,7 +55,7 @@ def picture_paths(folder, stem: str = "result") -> dict:
 
 def save_pictures(problem, result, folder, stem: str = "result", *, fps: float = 20,
                   steps_per_frame: int = 1, faces=None, convergence: bool = True, mp4=None,
-                  obstacles=()) -> dict:
+                  obstacles=(), edges=None) -> dict:
     """Every picture of a solve or simulation, written into ``folder``.
 
     problem : the :class:`ocp.KeyframeProblem` (keyframes; the uncontrolled motion).
@@ -66,8 +69,11 @@ def save_pictures(problem, result, folder, stem: str = "result", *, fps: float =
     ``STEM_convergence.png``. A picture of an earlier run that this one does not write
     (e.g. the convergence plot of a solve, now a simulation) is removed, so that the
     folder holds only pictures of this result. Returns {kind: path}.
+    edges : the links of a line-linked model (a chain), drawn as lines; default the model's
+        (``capabilities(problem.model).edges``, :mod:`models.protocol`).
     """
     folder = Path(folder)
+    edges = capabilities(problem.model).edges if edges is None else edges
     run = motion(result, dt=problem.dt)
     traj = run.trajectory()
     controlled = run.u is not None and bool(np.any(run.u != 0))
@@ -77,12 +83,13 @@ def save_pictures(problem, result, folder, stem: str = "result", *, fps: float =
     stride = max(int(steps_per_frame), 1)
     out = {}
     out["gif"] = animate(traj, folder / f"{stem}.gif", kfs, faces=faces, fps=fps, stride=stride,
-                         reference=ref_2d, obstacles=obstacles)
+                         reference=ref_2d, obstacles=obstacles, edges=edges)
     if mp4 if mp4 is not None else mp4_available():
         out["mp4"] = animate(traj, folder / f"{stem}.mp4", kfs, faces=faces, fps=fps, stride=stride,
-                             reference=ref_2d, obstacles=obstacles)
+                             reference=ref_2d, obstacles=obstacles, edges=edges)
     names = picture_paths(folder, stem)
-    plot_storyboard(problem, run, names["storyboard"], reference=ref, faces=faces, obstacles=obstacles)
+    plot_storyboard(problem, run, names["storyboard"], reference=ref, faces=faces, obstacles=obstacles,
+                    edges=edges)
     out["storyboard"] = names["storyboard"]
     curves = {"controlled": traj, "uncontrolled": ref} if controlled else {"uncontrolled": traj}
     plot_keyframe_errors(problem, curves, names["keyframe errors"])

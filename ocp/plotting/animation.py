@@ -21,12 +21,13 @@ from ..shapes import ShapeKeyframe
 from ._motion import motion
 from .draw import FADED, draw_obstacles, draw_targets_2d, draw_targets_3d
 from .labels import keyframe_number
+from .links import with_links
 
 __all__ = ["animate", "ffmpeg_path", "mp4_available"]
 
 
 def animate(trajectory, path, keyframes=(), *, faces=None, fps: int = 20, stride: int = 1,
-            reference=None, title=None, dpi: int = 80, obstacles=()):
+            reference=None, title=None, dpi: int = 80, obstacles=(), edges=None):
     """Animated GIF (or MP4 if ``path`` ends in .mp4 and ffmpeg exists) of the motion.
 
     trajectory : Trajectory, Solution, Result, or an array x of shape (n_steps+1, n_particles, dim) [m].
@@ -36,6 +37,7 @@ def animate(trajectory, path, keyframes=(), *, faces=None, fps: int = 20, stride
     fps : frames per second; stride : simulation steps per frame.
     reference : optional second trajectory (e.g. uncontrolled), drawn grey (2-D).
     obstacles : obstacles of :mod:`models.obstacles`, drawn in every frame (3-D).
+    edges : (n_edges, 2) links of a line-linked model (a chain), drawn as lines in every frame.
     The file is written atomically; returns its path.
     """
     run = motion(trajectory)
@@ -45,6 +47,7 @@ def animate(trajectory, path, keyframes=(), *, faces=None, fps: int = 20, stride
         fig, ax, targets, move = _layout_2d(x, keyframes, None if reference is None else motion(reference).x)
     else:
         fig, ax, targets, move = _layout_3d(x, keyframes, faces, obstacles)
+    move = with_links(ax, x, edges, move)
 
     def draw(n):
         active = _active_keyframe(keyframes, n)

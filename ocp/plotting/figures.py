@@ -16,6 +16,7 @@ from .._files import atomic_path
 from ._motion import motion
 from .draw import draw_keyframe_states_2d, draw_obstacles, draw_targets_3d
 from .labels import keyframe_label, keyframe_unit, solver_title
+from .links import draw_links, has_links
 
 __all__ = ["plot_convergence", "plot_keyframe_errors", "plot_trajectories", "save_figure"]
 
@@ -28,7 +29,7 @@ MAX_PATHS_3D = 200
 
 
 def plot_trajectories(trajectory, keyframes=(), path=None, *, title=None, reference=None,
-                      faces=None, ax=None, obstacles=()):
+                      faces=None, ax=None, obstacles=(), edges=None):
     """Particle paths with keyframe targets (red) and the agents at keyframe steps (black).
 
     trajectory : Trajectory, Solution, Result, or an array x of shape (n_steps+1, n_particles, dim) [m].
@@ -36,6 +37,8 @@ def plot_trajectories(trajectory, keyframes=(), path=None, *, title=None, refere
     faces : (n_faces, 3) triangles for cloth (3-D), drawn at the start (faint) and
         at the keyframe steps.
     obstacles : 3-D obstacles of :mod:`models.obstacles`, drawn as grey surfaces.
+    edges : (n_edges, 2) links of a line-linked model (a chain), drawn as lines at the
+        start (green) and at the keyframe steps (black; the last step without keyframes).
     ax : an axis to draw on (then nothing is written); by default a new figure.
     Returns the figure.
     """
@@ -55,6 +58,7 @@ def plot_trajectories(trajectory, keyframes=(), path=None, *, title=None, refere
         ax.plot(x[:, :, 0], x[:, :, 1], "-", color="tab:blue", lw=0.6, alpha=0.5)
         ax.plot([], [], "-", color="tab:blue", lw=1, label="paths")
         ax.plot(x[0, :, 0], x[0, :, 1], "o", color="tab:green", ms=3, label="start")
+        _links(ax, x, keyframes, edges)
         draw_keyframe_states_2d(ax, keyframes, x)
         if keyframes:
             ax.plot([], [], ".", color="k", ms=6, label="at the keyframe steps")
@@ -65,11 +69,22 @@ def plot_trajectories(trajectory, keyframes=(), path=None, *, title=None, refere
         ax.set_ylabel("y [m]")
     else:
         _paths_3d(ax, x, keyframes, faces, obstacles)
+        if not (faces is not None and len(faces) > 0):
+            _links(ax, x, keyframes, edges)
     if title:
         ax.set_title(title)
     if path is not None and own:
         save_figure(fig, path)
     return fig
+
+
+def _links(ax, x, keyframes, edges) -> None:
+    """The links at the start (green) and at the keyframe steps (black; the last step without keyframes)."""
+    if not has_links(edges):
+        return
+    draw_links(ax, x[0], edges, color="tab:green", alpha=0.8)
+    for n in sorted({kf.step for kf in keyframes}) or [x.shape[0] - 1]:
+        draw_links(ax, x[n], edges, color="k")
 
 
 def _paths_3d(ax, x, keyframes, faces, obstacles) -> None:

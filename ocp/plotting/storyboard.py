@@ -25,6 +25,7 @@ from ._motion import motion
 from .draw import TARGET_COLOR, TARGET_FILL, draw_obstacles, draw_targets_2d, draw_targets_3d
 from .figures import save_figure
 from .labels import keyframe_number, keyframe_unit, keyframes_by_step
+from .links import draw_links, has_links
 
 __all__ = ["plot_storyboard", "storyboard_steps"]
 
@@ -42,7 +43,8 @@ def storyboard_steps(keyframes) -> list[tuple[int, list[int]]]:
     return sorted(panels.items())
 
 
-def plot_storyboard(problem, result, path=None, *, reference=None, faces=None, obstacles=(), title=None):
+def plot_storyboard(problem, result, path=None, *, reference=None, faces=None, obstacles=(), title=None,
+                    edges=None):
     """The storyboard of a solve or simulation (see the module docstring).
 
     problem : the :class:`ocp.KeyframeProblem` (keyframes, dt, the uncontrolled motion).
@@ -50,6 +52,7 @@ def plot_storyboard(problem, result, path=None, *, reference=None, faces=None, o
     reference : the uncontrolled Trajectory; default ``problem.simulate()`` when the result
         has non-zero controls, none otherwise (the result then is the uncontrolled motion).
     faces : (n_faces, 3) triangles of a cloth; obstacles : 3-D obstacles, drawn grey.
+    edges : (n_edges, 2) links of a line-linked model (a chain), drawn as lines at each panel's step.
     Given ``path`` the picture is written (atomically). Returns the figure.
     """
     run = motion(result, dt=problem.dt)
@@ -87,6 +90,10 @@ def plot_storyboard(problem, result, path=None, *, reference=None, faces=None, o
         else:
             _panel_3d(ax, traj.x, None if ref is None else ref.x, panel_kfs, n, previous, box,
                       faces if mesh else None, obstacles)
+        if has_links(edges) and not mesh:
+            if ref is not None:
+                draw_links(ax, ref.x[n], edges, color=REFERENCE_COLOR, alpha=0.6, zorder=1)
+            draw_links(ax, traj.x[n], edges, color=START_COLOR if n == 0 else STATE_COLOR)
         name = ", ".join(keyframe_number(k) for k in ks) if ks else "start"
         lines = [f"{name}   step {n}, t = {n * problem.dt:.3g} s"]
         for k in ks:
