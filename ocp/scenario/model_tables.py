@@ -13,7 +13,7 @@ import re
 
 import numpy as np
 
-from models import Cloth, Flock, FreeParticles, capabilities, obstacles
+from models import Chain, Cloth, Flock, FreeParticles, capabilities, obstacles
 from models.flock import lattice
 
 from .. import _checks
@@ -114,6 +114,30 @@ class _FreeParticlesType(_ModelType):
         return self._explicit(model, table, x=x, v=np.broadcast_to(vel, x.shape).copy())
 
 
+class _AtRestType(_ModelType):
+    """A model with ``rest_positions`` (cloth, chain): it starts at rest there unless x is given,
+    moved by ``offset`` (dim,) [m] with one ``velocity`` (dim,) [m/s]; pinned particles stay at rest."""
+
+    def initial_keys(self):
+        return ["x", "v", "offset", "velocity"]
+
+    def initial_state(self, model, table):
+        if "x" in table:
+            return self._explicit(model, table)
+        x = np.array(model.rest_positions, float)
+        off = table.array("offset", np.zeros(model.dim), ndim=1)
+        if off.shape != (model.dim,):
+            table.fail("offset", f"[initial_state] offset must have {model.dim} entries")
+        vel = table.array("velocity", np.zeros(model.dim), ndim=1)
+        if vel.shape != (model.dim,):
+            table.fail("velocity", f"[initial_state] velocity must have {model.dim} entries")
+        v = np.broadcast_to(vel, x.shape).copy()
+        pinned = capabilities(model).pinned
+        if pinned.size:
+            v[pinned] = 0.0  # pinned particles never move
+        return self._explicit(model, table, x=x + off, v=v)
+
+
 def _obstacle_types() -> dict:
     """``[[model.obstacles]] type`` -> obstacle class: every subclass of models.obstacles.Obstacle."""
     base = obstacles.Obstacle
@@ -121,7 +145,7 @@ def _obstacle_types() -> dict:
             if inspect.isclass(obj) and issubclass(obj, base) and obj is not base}
 
 
-class _ClothType(_ModelType):
+class _ClothType(_AtRestType):
     """``models.Cloth.grid(rows, cols, ...)``; obstacles as ``[[model.obstacles]]`` tables.
 
     Keys: the parameters of ``Cloth.grid`` (rows, cols, spacing, origin, plane,
@@ -175,27 +199,25 @@ class _ClothType(_ModelType):
             built.append(_call(sub, None, kinds[kind], **{k: _plain(v) for k, v in spec.items() if k != "type"}))
         return tuple(built)
 
-    def initial_keys(self):
-        return ["x", "v", "offset", "velocity"]
 
-    def initial_state(self, model, table):
-        if "x" in table:
-            return self._explicit(model, table)
-        x = np.array(model.rest_positions, float)
-        off = table.array("offset", np.zeros(model.dim), ndim=1)
-        if off.shape != (model.dim,):
-            table.fail("offset", f"[initial_state] offset must have {model.dim} entries")
-        vel = table.array("velocity", np.zeros(model.dim), ndim=1)
-        if vel.shape != (model.dim,):
-            table.fail("velocity", f"[initial_state] velocity must have {model.dim} entries")
-        v = np.broadcast_to(vel, x.shape).copy()
-        pinned = capabilities(model).pinned
-        if pinned.size:
-            v[pinned] = 0.0  # pinned particles never move
-        return self._explicit(model, table, x=x + off, v=v)
+class _ChainType(_AtRestType):
+    """``models.Chain(n_particles, length, ...)``; obstacles as ``[[model.obstacles]]`` tables (as for a cloth)."""
+
+    name = "chain"
+    size_keys = ("n_particles",)
+    model_class = Chain
+
+    def build(self, table):
+        params = {k: _plain(v) for k, v in table.data.items() if k not in ("type", "obstacles")}
+        if isinstance(params.get("pinned"), np.ndarray):
+            params["pinned"] = params["pinned"].tolist()  # Chain checks them: 0.5 is no index
+        if "obstacles" in table:
+            params["obstacles"] = _ClothType._obstacles(table)
+        return _call(table, None, Chain, **params)
 
 
-MODEL_TYPES: dict[str, _ModelType] = {t.name: t for t in (_FlockType(), _FreeParticlesType(), _ClothType())}
+MODEL_TYPES: dict[str, _ModelType] = {t.name: t for t in (_FlockType(), _FreeParticlesType(), _ClothType(),
+                                                          _ChainType())}
 
 
 def _read_model(ctx: _Context, top: _Table) -> tuple[_ModelType, object]:
