@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import models
-import ocp
+from ocp.scenario import scenario_from_text
 
 
 def _rollout(chain, dt, n_steps):
@@ -56,16 +56,16 @@ def test_bad_arguments_name_the_field(kw, match):
 
 CHAIN_SCENARIO = """
 name = "rope"
+n_steps = 20
+dt = 0.01
 [model]
 type = "chain"
 n_particles = 6
 length = 0.5
 [initial_state]
 velocity = [0.0, 0.5, 0.0]
-[problem]
-n_steps = 20
-dt = 0.01
 [[keyframes]]
+type = "state"
 step = 20
 particles = [5]
 x = [[0.3, 0.0, 0.8]]
@@ -73,7 +73,7 @@ x = [[0.3, 0.0, 0.8]]
 
 
 def test_a_scenario_builds_a_chain_at_rest_with_its_links():
-    scenario = ocp.scenario_from_text(CHAIN_SCENARIO)
+    scenario = scenario_from_text(CHAIN_SCENARIO)
     assert isinstance(scenario.model, models.Chain) and scenario.model.n_particles == 6
     assert scenario.edges.tolist() == [[i, i + 1] for i in range(5)] and scenario.faces is None
     np.testing.assert_allclose(scenario.problem.x0, scenario.model.rest_positions)
