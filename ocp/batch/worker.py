@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from models import capabilities
+
 from ..errors import DivergenceError
 from ..export import Result, save_result
 from ..plotting import save_pictures
@@ -96,14 +98,14 @@ def run_task(task, out: str) -> dict:
             solution = solve(scenario.problem, solver, u0=u0)
             t_save = time.perf_counter()
             result = Result.from_solution(solution, dt=scenario.problem.dt, metadata=scenario.record(),
-                                          faces=scenario.faces)
+                                          faces=scenario.faces, edges=scenario.edges)
             result = dataclasses.replace(result, stats=dict(result.stats, batch=task.identity()))
             folder = Path(out) / task.name
             path = save_result(result, folder / "result.npz")
             if task.pictures:
                 save_pictures(scenario.problem, result, folder, "result", fps=scenario.output.fps,
                               steps_per_frame=scenario.output.steps_per_frame, faces=scenario.faces,
-                              convergence=True, obstacles=getattr(scenario.model, "obstacles", ()))
+                              convergence=True, obstacles=capabilities(scenario.model).obstacles)
         record.update(result_record(result), result=str(path), time_save=time.perf_counter() - t_save)
     except (ValueError, TypeError, FileNotFoundError, DivergenceError, ArithmeticError, RuntimeError) as exc:
         record["error"] = f"{type(exc).__name__}: {exc}"
@@ -137,7 +139,8 @@ class _PeriodicSave:
                                           solver=self.task.solver or scenario.solver_name, history=self.history,
                                           history_time=self.times, iterations=max(len(self.history) - 1, 0),
                                           wall_time=self.times[-1], stats={"batch": self.task.identity()},
-                                          metadata=scenario.record(), faces=scenario.faces)
+                                          metadata=scenario.record(), faces=scenario.faces,
+                                          edges=scenario.edges)
             save_result(result, self.path)
             self.last = time.perf_counter()
 

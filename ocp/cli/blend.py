@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from models import capabilities
+
 from .._files import safe_name
 from ..export import export_plan, export_result, obstacle_meshes
 from ..plotting import keyframe_label
@@ -78,7 +80,7 @@ def cmd_blend(args) -> int:
         raise ValueError(f"--out must name a .blend file, got {blend}")
     scenario = _scenario_from_result(result, source)
     job, plan = blend_job(result, scenario.problem.keyframes, blend, name=name, dim=scenario.model.dim,
-                          obstacles=getattr(scenario.model, "obstacles", ()), fps=args.fps,
+                          obstacles=capabilities(scenario.model).obstacles, fps=args.fps,
                           start_frame=args.start_frame)
     say(f"running {exe} headless to write {blend} ...", file=sys.stderr)
     seconds, version = run_blender(exe, job)
@@ -101,7 +103,8 @@ def blend_job(result, keyframes, blend, *, name: str, dim: int, obstacles=(), fp
     (pc2,) = export_result(result, "pc2", blend.parent, name=blend.stem, **options)
     plan = export_plan(result, **options)
     job = {"mesh": {"name": name, "vertices": _xyz(result.x[0]).tolist(),
-                    "faces": [] if result.faces is None else np.asarray(result.faces).tolist()},
+                    "faces": [] if result.faces is None else np.asarray(result.faces).tolist(),
+                    "edges": [] if result.edges is None else np.asarray(result.edges).tolist()},
            "pc2": pc2.name, "frame_start": plan.start_frame, "frame_end": plan.last_frame, "fps": plan.fps,
            "targets": blend_targets(keyframes, dim, result.dt, plan),
            "obstacles": obstacle_meshes(obstacles, result.x),
