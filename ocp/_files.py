@@ -66,22 +66,25 @@ def _prefix(path: Path) -> str:
     return f".{path.stem}.{os.getpid()}."
 
 
-def _temporary(path: Path) -> tuple[int, str]:
-    path.parent.mkdir(parents=True, exist_ok=True)
+def _temporary(path: Path, permissions: int | None) -> tuple[int, str]:
+    path.parent.mkdir(mode=0o777 if permissions is None else 0o700, parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=_prefix(path), suffix=f".tmp{path.suffix}")
-    os.fchmod(fd, 0o666 & ~_umask())  # on the descriptor: never follows a name
+    # on the descriptor: never follows a name
+    os.fchmod(fd, 0o666 & ~_umask() if permissions is None else permissions)
     return fd, tmp
 
 
 @contextlib.contextmanager
-def atomic_write(path, mode: str = "wb"):
+def atomic_write(path, mode: str = "wb", *, permissions: int | None = None):
     """Open a temporary file next to ``path``; on success fsync it and rename it onto ``path``.
 
     On any exception (including KeyboardInterrupt) the temporary file is removed
-    and ``path`` is left as it was.
+    and ``path`` is left as it was. permissions : the file's mode bits (e.g. 0o600
+    for a private file), set on the descriptor before anything is written; None
+    (default) gives what ``open`` would (0o666 less the umask).
     """
     path = Path(path)
-    fd, tmp = _temporary(path)
+    fd, tmp = _temporary(path, permissions)
     try:
         with os.fdopen(fd, mode) as f:
             yield f
@@ -95,10 +98,15 @@ def atomic_write(path, mode: str = "wb"):
 
 
 @contextlib.contextmanager
-def atomic_path(path):
-    """Yield a temporary path with ``path``'s suffix; rename it onto ``path`` if the block succeeds."""
+def atomic_path(path, *, permissions: int | None = None):
+    """Yield a temporary path with ``path``'s suffix; rename it onto ``path`` if the block succeeds.
+
+    The temporary file exists (empty, created exclusively with ``permissions``, as
+    in :func:`atomic_write`) when the block starts; a writer that replaces it
+    (a compiler, a linker) sets the final mode itself.
+    """
     path = Path(path)
-    fd, tmp = _temporary(path)
+    fd, tmp = _temporary(path, permissions)
     os.close(fd)
     try:
         yield Path(tmp)
@@ -109,9 +117,9 @@ def atomic_path(path):
         raise
 
 
-def write_bytes(path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically."""
-    with atomic_write(path) as f:
+def write_bytes(path, data: bytes, *, permissions: int | None = None) -> None:
+    """Write ``data`` to ``path`` atomically (``permissions`` as in :func:`atomic_write`)."""
+    with atomic_write(path, permissions=permissions) as f:
         f.write(data)
 
 

@@ -199,7 +199,7 @@ def test_two_processes_compiling_at_once_both_succeed(tmp_path):
     assert "False" in (lines[0][0], lines[1][0])  # at least one of them compiled
     key = lines[0][1]
     assert _cache.Entry(tmp_path, key).verified()
-    assert not list(tmp_path.glob(".*.tmp"))  # no temporary file left behind
+    assert not list(tmp_path.glob(".*.tmp*"))  # no temporary file left behind
     # and a third process now finds it
     out, err = _spawn(0.0, tmp_path).communicate(timeout=120)
     assert out.split()[0] == "True", err
@@ -274,7 +274,7 @@ def test_unusable_cache_dir_warns_and_still_compiles(tmp_path):
 def test_compiler_failure_is_a_clear_error(tmp_path):
     with pytest.raises(codegen.CompileError, match="compiling the generated C failed"):
         free_problem().compile(flags=["--no-such-flag-xyz"], cache_dir=tmp_path)
-    assert not list(tmp_path.glob("*.so")) and not list(tmp_path.glob(".*.tmp"))
+    assert not list(tmp_path.glob("*.so")) and not list(tmp_path.glob(".*.tmp*"))
 
 
 def test_bad_arguments():

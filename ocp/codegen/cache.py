@@ -38,7 +38,6 @@ else ``~/.cache/keyframe-ocp/codegen``.
 from __future__ import annotations
 
 import atexit
-import contextlib
 import functools
 import hashlib
 import json
@@ -56,6 +55,7 @@ from typing import NamedTuple
 
 import casadi as ca
 
+from .._files import atomic_path, write_bytes
 from ..errors import CodegenWarning, CompileError
 from .compiler import COMPILE_TIMEOUT_ENV, DEFAULT_COMPILE_TIMEOUT, CompileTimeout, compile_timeout, run_compiler
 
@@ -235,20 +235,6 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
-def _write_private(path: Path, data: bytes, mode: int = 0o600) -> None:
-    """Write ``data`` to ``path`` atomically, through a temporary file created exclusively with ``mode``."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            os.fchmod(f.fileno(), mode)
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-
-
 def _open_trusted(path: Path, limit: int):
     """(fd, size) of ``path`` opened read-only without following a link, or None if it is missing.
 
@@ -346,25 +332,18 @@ class Entry:
         Raises OSError if the entry's files cannot be written (e.g. one is a folder).
         """
         timeout = compile_timeout() if timeout is None else timeout
-        _write_private(self.source, source.encode())
-        fd, tmp = tempfile.mkstemp(dir=self.folder, prefix=f".{self.library.name}.", suffix=".tmp.so")
-        os.close(fd)
-        try:
-            cmd = [*argv, *flags, self.source.name, "-o", Path(tmp).name, "-lm"]
+        write_bytes(self.source, source.encode(), permissions=0o600)
+        with atomic_path(self.library, permissions=0o700) as tmp:
+            cmd = [*argv, *flags, self.source.name, "-o", tmp.name, "-lm"]
             elapsed, run = run_compiler(cmd, self.folder, timeout)
             if run.returncode != 0 or os.path.getsize(tmp) == 0:
                 tail = "\n".join((run.stderr or run.stdout).strip().splitlines()[-20:])
                 raise CompileError(f"compiling the generated C failed (exit code {run.returncode}).\n"
                                    f"command (in {self.folder}): {shlex.join(cmd)}\n{tail}\n"
                                    "Check the compiler and flags, or pass codegen=False.")
-            os.chmod(tmp, 0o700)
-            digest = sha256_file(Path(tmp))
-            os.replace(tmp, self.library)
-        except BaseException:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(tmp)
-            raise
+            os.chmod(tmp, 0o700)  # the linker wrote a new file of its own mode
+            digest = sha256_file(tmp)
         record = dict(meta, format=FORMAT, key=self.key, library_sha256=digest,
                       command=shlex.join(cmd), time_compile=elapsed)
-        _write_private(self.sidecar, (json.dumps(record, indent=1) + "\n").encode())
+        write_bytes(self.sidecar, (json.dumps(record, indent=1) + "\n").encode(), permissions=0o600)
         return elapsed
