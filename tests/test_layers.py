@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 LAYERS = [
     ["models"],
-    ["ocp.errors", "ocp._files", "ocp._checks", "ocp._buffers", "ocp.solution", "ocp.trajectory"],
+    ["ocp.errors", "ocp._files", "ocp._signals", "ocp._checks", "ocp._buffers", "ocp.solution", "ocp.trajectory"],
     ["ocp.controls", "ocp.scaling", "ocp.keyframes", "ocp.shapes"],
     ["ocp.objective", "ocp.adjoint", "ocp.rollout", "ocp.problem"],
     ["ocp.transcription"],

@@ -19,12 +19,12 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
-import signal
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from .._signals import on_sigint
 from ..export import Result, save_result
 from ..solve import solve
 from .progress import Progress
@@ -78,15 +78,8 @@ def interrupts(*, hold: bool = False):
             warn("Ctrl-C again: saving the best iterate, then exiting without pictures")
             raise KeyboardInterrupt
 
-    try:
-        previous = signal.signal(signal.SIGINT, handler)
-    except ValueError:  # not the main thread
+    with on_sigint(handler):
         yield seen
-        return
-    try:
-        yield seen
-    finally:
-        signal.signal(signal.SIGINT, previous)
     if hold and seen:
         raise KeyboardInterrupt
 

@@ -26,9 +26,6 @@ The force limit ``problem.force_limit`` = F_max becomes one smooth constraint
 
 from __future__ import annotations
 
-import contextlib
-import signal
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -38,6 +35,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from .. import _checks
+from .._signals import on_sigint
 from ..solution import Solution, Status
 from ..transcription import NLP, TRANSCRIPTIONS, transcribe
 from .base import AbstractSolver, renamed_field, stopping_status
@@ -284,16 +282,11 @@ class Ipopt(AbstractSolver):
         Ctrl-C only sets ``on_iteration.stop`` here and the iteration callback asks
         IPOPT to stop. A stop that escapes IPOPT anyway sets ``on_iteration.stop`` too.
         """
-        previous = None
-        if threading.current_thread() is threading.main_thread():
-            def on_sigint(signum, frame):
-                on_iteration.stop = Status.INTERRUPTED
-                if callable(previous):  # e.g. the command line's handler: it says that it stops and counts presses
-                    with contextlib.suppress(KeyboardInterrupt):
-                        previous(signum, frame)
-            previous = signal.signal(signal.SIGINT, on_sigint)
+        def interrupt(signum, frame):
+            on_iteration.stop = Status.INTERRUPTED
         res = error = None
-        with threadpool_limits(limits=self.blas_threads):
+        # chain: the command line's handler, if any, says that it stops and counts presses
+        with on_sigint(interrupt, chain=True), threadpool_limits(limits=self.blas_threads):
             try:
                 with stopping_status() as stop:
                     res = solver(**args)
@@ -302,9 +295,6 @@ class Ipopt(AbstractSolver):
             except RuntimeError as exc:  # evaluation errors inside IPOPT
                 on_iteration.stop = on_iteration.stop or Status.FAILED
                 error = str(exc).strip()
-            finally:
-                if previous is not None:
-                    signal.signal(signal.SIGINT, previous)
         return res, error
 
     def _collect_stats(self, ipopt_stats: dict, nlp: NLP, res, error: str | None, t_setup: float) -> dict:

@@ -10,13 +10,13 @@ build of minutes and refuses one that cannot fit in memory.
 
 from __future__ import annotations
 
-import signal
 import threading
 import time
 import warnings
 from collections.abc import Callable
 
 from .. import _checks
+from .._signals import on_sigint
 from ..solution import Status
 
 __all__ = ["BUILD_WARN_SECONDS", "build_interruptibly", "check_build_cost", "iteration_count"]
@@ -86,21 +86,16 @@ def build_interruptibly(make: Callable, time_limit: float | None):
 
     worker = threading.Thread(target=work, name="keyframe-ipopt-build", daemon=True)
     stop: list[Status] = []
-    previous = None
-    if threading.current_thread() is threading.main_thread():
-        previous = signal.signal(signal.SIGINT, lambda signum, frame: stop.append(Status.INTERRUPTED))
-    t0 = time.perf_counter()
-    try:
-        worker.start()
-        while worker.is_alive() and not stop:
-            worker.join(_BUILD_POLL)
-            if time_limit is not None and time.perf_counter() - t0 > time_limit:
-                stop.append(Status.TIME_LIMIT)
-    except KeyboardInterrupt:
-        stop.append(Status.INTERRUPTED)
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGINT, previous)
+    with on_sigint(lambda signum, frame: stop.append(Status.INTERRUPTED)):
+        t0 = time.perf_counter()
+        try:
+            worker.start()
+            while worker.is_alive() and not stop:
+                worker.join(_BUILD_POLL)
+                if time_limit is not None and time.perf_counter() - t0 > time_limit:
+                    stop.append(Status.TIME_LIMIT)
+        except KeyboardInterrupt:
+            stop.append(Status.INTERRUPTED)
     if stop:
         return None, stop[0]
     error = box.get("error")
