@@ -10,7 +10,6 @@ steps are marked and numbered from 1 (:mod:`.labels`).
 
 from __future__ import annotations
 
-import casadi as ca
 import numpy as np
 from matplotlib.figure import Figure
 
@@ -24,10 +23,7 @@ __all__ = ["control_forces", "natural_forces", "plot_effort"]
 def control_forces(problem, u) -> np.ndarray:
     """(n_steps, n_particles, dim) control forces f_{n,i} = (C_n u)_i [N] of the controls u (any shape of u)."""
     model = problem.model
-    sym = ca.MX.sym("u", problem.n_controls)
-    F = problem.controls.forces(sym, problem.n_steps, model.n_particles, model.dim)
-    value = np.asarray(ca.Function("forces", [sym], [F])(problem.flat_u(u)))  # (n_particles*dim, n_steps)
-    return value.T.reshape(problem.n_steps, model.n_particles, model.dim)
+    return problem.controls.apply(problem.flat_u(u), problem.n_steps, model.n_particles, model.dim)
 
 
 def natural_forces(problem) -> dict:
