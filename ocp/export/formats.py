@@ -62,6 +62,7 @@ import numpy as np
 
 from .. import _checks
 from .._files import atomic_write, safe_name
+from ._positions import checked_positions
 from .results import Result
 
 __all__ = ["FORMATS", "FramePlan", "frame_steps", "frame_positions", "plan_frames", "sample_motion", "write_pc2",
@@ -160,7 +161,7 @@ def write_pc2(path, positions, *, start_frame: float = 1.0, sample_rate: float =
     start_frame is written into the header as given (:func:`export_result` pads the
     samples for Blender instead and writes 0).
     """
-    pos = _positions(positions)
+    pos = checked_positions(positions)
     header = (b"POINTCACHE2\0" + np.array([1, pos.shape[1]], "<i4").tobytes()
               + np.array([start_frame, sample_rate], "<f4").tobytes()
               + np.array([pos.shape[0]], "<i4").tobytes())
@@ -172,7 +173,7 @@ def write_pc2(path, positions, *, start_frame: float = 1.0, sample_rate: float =
 
 def write_mdd(path, positions, *, fps: float) -> Path:
     """Write (S, P, 3) positions as a big-endian MDD file; frame k at time k / fps [s]."""
-    pos = _positions(positions)
+    pos = checked_positions(positions)
     fps = _checks.real("fps", fps, positive=True)
     times = np.arange(pos.shape[0]) / fps
     with atomic_write(path) as f:
@@ -193,7 +194,7 @@ def write_obj_sequence(folder, positions, faces=None, *, name: str = "frame",
     """
     if up not in UP_AXES:
         raise ValueError(f"up must be one of {', '.join(UP_AXES)}, got {up!r}")
-    pos = _positions(positions)
+    pos = checked_positions(positions)
     if up == "y":
         pos = np.stack([pos[:, :, 0], pos[:, :, 2], -pos[:, :, 1]], axis=2)
     folder = Path(folder)
@@ -285,7 +286,7 @@ def export_result(result: Result, format: str, out, *, fps: float | None = None,
     if format == "npz":
         return [write_npz(out / f"{name}.npz", result.x, result.v, dt=result.dt, fps=plan.fps,
                           faces=result.faces, plan=plan)]
-    pos = _positions(sample_motion(_xyz(result.x), result.dt, plan.times))
+    pos = checked_positions(sample_motion(_xyz(result.x), result.dt, plan.times))
     if format == "usd":
         from .usd import write_usd  # optional dependency (usd-core)
         return [write_usd(out / f"{name}.usd", pos, fps=plan.fps, start_frame=plan.start_frame, name=name,
@@ -320,12 +321,3 @@ def _xyz(x) -> np.ndarray:
     out = np.zeros(x.shape[:2] + (3,))
     out[:, :, :x.shape[2]] = x
     return out
-
-
-def _positions(positions) -> np.ndarray:
-    pos = np.asarray(positions, dtype=np.float32)
-    if pos.ndim != 3 or pos.shape[2] != 3 or pos.shape[0] < 1:
-        raise ValueError(f"positions must be (n_frames, n_points, 3), got shape {pos.shape}")
-    if not np.all(np.isfinite(pos)):
-        raise ValueError("positions contain NaN or inf; nothing was written")
-    return pos

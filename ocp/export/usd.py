@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .._files import atomic_path
+from ._positions import checked_positions
 
 __all__ = ["usd_available", "write_usd"]
 
@@ -45,11 +46,7 @@ def write_usd(path, positions, *, fps: float, start_frame: int = 1, faces=None, 
         from pxr import Gf, Sdf, Usd, UsdGeom, Vt
     except ImportError:
         raise ImportError(INSTALL) from None
-    pos = np.asarray(positions, dtype=np.float32)
-    if pos.ndim != 3 or pos.shape[2] != 3 or pos.shape[0] < 1:
-        raise ValueError(f"positions must be (n_frames, n_points, 3), got shape {pos.shape}")
-    if not np.all(np.isfinite(pos)):
-        raise ValueError("positions contain NaN or inf; nothing was written")
+    pos = checked_positions(positions)
     path = Path(path)
     with atomic_path(path) as tmp:
         layer_path = f"{tmp}.layer{path.suffix or '.usd'}"  # USD writes a new file of its own
