@@ -146,13 +146,8 @@ def frame_steps(n_steps: int, steps_per_frame: int = 1) -> np.ndarray:
 
 def frame_positions(x: np.ndarray, steps_per_frame: int = 1) -> np.ndarray:
     """(S, P, 3) float32 positions of the frames from x (n_steps+1, P, dim); z = 0 in 2-D."""
-    x = np.asarray(x, dtype=float)
-    if x.ndim != 3 or x.shape[2] not in (1, 2, 3):
-        raise ValueError(f"x must be (n_steps+1, n_particles, dim) with dim 1..3, got shape {x.shape}")
-    frames = x[frame_steps(x.shape[0] - 1, steps_per_frame)]
-    out = np.zeros(frames.shape[:2] + (3,), dtype=np.float32)
-    out[:, :, :frames.shape[2]] = frames
-    return out
+    x = _xyz(x)
+    return x[frame_steps(x.shape[0] - 1, steps_per_frame)].astype(np.float32)
 
 
 def write_pc2(path, positions, *, start_frame: float = 1.0, sample_rate: float = 1.0) -> Path:
@@ -315,6 +310,7 @@ def export_plan(result: Result, *, fps: float | None = None, steps_per_frame: in
 
 
 def _xyz(x) -> np.ndarray:
+    """x (n_steps+1, P, dim) as float (n_steps+1, P, 3): z = 0 in 2-D (and y = z = 0 in 1-D)."""
     x = np.asarray(x, dtype=float)
     if x.ndim != 3 or x.shape[2] not in (1, 2, 3):
         raise ValueError(f"x must be (n_steps+1, n_particles, dim) with dim 1..3, got shape {x.shape}")
