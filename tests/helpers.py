@@ -15,6 +15,12 @@ cloth : a 3×3 cloth pulled sideways (either integrator).
 log_spring : one particle whose force is NaN beyond x = −1 (NaN inside a line search).
 slow_flock : a nonconvex problem that takes many seconds (time limits, determinism).
 planted_library : a shared library that writes a marker file if it is ever loaded (security tests).
+
+Scenario texts
+--------------
+scenario_text : the text of a scenario file, by default the small flock (4 agents moving right,
+    one centre-of-mass keyframe at the last step); every part can be changed.
+keyframe_table : the body of one ``[[keyframes]]`` table.
 """
 
 from __future__ import annotations
@@ -235,3 +241,54 @@ def planted_library(folder: Path):
     (folder / "planted.c").write_text(_PLANTED_C % marker)
     subprocess.run([cc, "-shared", "-fPIC", "planted.c", "-o", "planted.so"], cwd=folder, check=True)
     return folder / "planted.so", marker
+
+
+# ---------------------------------------------------------------------------- scenario texts
+#: The [model] of the small flock of the scenario tests: 4 agents.
+FLOCK_MODEL = 'type = "flock"\nn_agents = 4'
+
+
+def _toml(value) -> str:
+    """A value as TOML: a str is TOML text already (inline tables, a trailing comment); numbers
+    and lists of them as Python writes them (``[1.0, 0.5]``), booleans as true / false."""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return repr(value)
+
+
+def keyframe_table(kind: str, step: int, **keys) -> str:
+    """The body of one [[keyframes]] table: ``type``, ``step``, then ``keys`` in their order.
+
+    ``keyframe_table("center_of_mass", 8, target=[1.0, 0.5])`` is the three lines
+    ``type = "center_of_mass"``, ``step = 8``, ``target = [1.0, 0.5]``; a str value is written as
+    given (``particles="{ rows = [-1] }"``).
+    """
+    return "\n".join([f'type = "{kind}"', f"step = {step}", *(f"{k} = {_toml(v)}" for k, v in keys.items())])
+
+
+def scenario_text(*keyframes: str, name: str | None = "tiny", n_steps: int = 8, dt: float = 0.1,
+                  settings: str = "", model: str = FLOCK_MODEL, initial_state: str | None = "velocity = [0.5, 0.0]",
+                  tables: tuple[str, ...] = (), spaced: bool = False) -> str:
+    """The text of a scenario file (docs/scenario.md), by default the small flock.
+
+    The top-level keys (``name``, ``n_steps``, ``dt``, then ``settings``), ``[model]``,
+    ``[initial_state]``, the ``[[keyframes]]`` and ``tables``, in that order.
+
+    keyframes : bodies of the [[keyframes]] tables (:func:`keyframe_table`); none given, one
+        centre-of-mass keyframe at ``n_steps`` with target [1.0, 0.5].
+    name : the scenario's name, or None to leave the key out.
+    settings : further top-level lines (``alpha = 1e-3``, ``smoothness = 0.25``).
+    model : the body of [model] (default :data:`FLOCK_MODEL`).
+    initial_state : the body of [initial_state] ("" for the bare header), or None for no table.
+    tables : further tables, each a TOML text with its header ("[solver]\nmax_iter = 5").
+    spaced : a blank line between the tables (as scenario files are written), else none.
+    """
+    header = [f'name = "{name}"'] * (name is not None) + [f"n_steps = {n_steps}", f"dt = {dt!r}"]
+    blocks = ["\n".join(header + [settings] * bool(settings)), f"[model]\n{model}"]
+    if initial_state is not None:
+        blocks.append("\n".join(["[initial_state]"] + [initial_state] * bool(initial_state)))
+    for body in keyframes or (keyframe_table("center_of_mass", n_steps, target=[1.0, 0.5]),):
+        blocks.append(f"[[keyframes]]\n{body}")
+    return ("\n\n" if spaced else "\n").join([*blocks, *tables]) + "\n"

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import keyframe_table, scenario_text
 from PIL import Image, ImageSequence, ImageStat
 
 import ocp
@@ -226,31 +227,11 @@ def test_codegen_writes_standalone_c(tmp_path):
 
 
 # ---------------------------------------------------------------------------- Ctrl-C and periodic saves
-LONG = """\
-name = "long"
-n_steps = 60
-dt = 0.1
-[model]
-type = "flock"
-n_agents = 30
-[initial_state]
-velocity = [0.5, 0.0]
-[[keyframes]]
-type = "shape"
-step = 30
-rectangles = [[4.0, 0.0, 3.0, 3.0]]
-[[keyframes]]
-type = "shape"
-step = 60
-rectangles = [[4.0, 5.0, 5.0, 1.5], [4.0, 5.0, 1.5, 5.0]]
-[solver]
-max_iter = 1000000
-[solver.lbfgs]
-gtol = 0.0
-ftol = 0.0
-[solver.ipopt]
-tol = 1e-30
-"""
+LONG = scenario_text(
+    keyframe_table("shape", 30, rectangles=[[4.0, 0.0, 3.0, 3.0]]),
+    keyframe_table("shape", 60, rectangles=[[4.0, 5.0, 5.0, 1.5], [4.0, 5.0, 1.5, 5.0]]),
+    name="long", n_steps=60, model='type = "flock"\nn_agents = 30',
+    tables=("[solver]\nmax_iter = 1000000", "[solver.lbfgs]\ngtol = 0.0\nftol = 0.0", "[solver.ipopt]\ntol = 1e-30"))
 
 
 @pytest.mark.parametrize("solver", ["lbfgs", "ipopt"])

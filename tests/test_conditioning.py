@@ -10,6 +10,7 @@ from __future__ import annotations
 import helpers
 import numpy as np
 import pytest
+from helpers import keyframe_table, scenario_text
 
 import models
 import ocp
@@ -165,22 +166,9 @@ def test_array_scale_and_its_errors():
 
 
 def _ring_text(scale_line: str) -> str:
-    return f"""
-n_steps = 10
-dt = 0.01
-[model]
-type = "cloth"
-rows = 3
-cols = 3
-mass = 0.002
-integrator = "implicit_euler"
-[controls]
-{scale_line}
-[[keyframes]]
-type = "center_of_mass"
-step = -1
-target = [0.5, 0.1, 0.5]
-"""
+    return scenario_text(keyframe_table("center_of_mass", -1, target=[0.5, 0.1, 0.5]), name=None, n_steps=10, dt=0.01,
+                         model='type = "cloth"\nrows = 3\ncols = 3\nmass = 0.002\nintegrator = "implicit_euler"',
+                         initial_state=None, tables=(f"[controls]\n{scale_line}",))
 
 
 def test_scenario_key():

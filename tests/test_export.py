@@ -8,43 +8,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import keyframe_table, scenario_text
 
 import ocp
 from ocp import export
 from ocp.scenario import scenario_from_text
 
-FLOCK = """\
-name = "flock4"
-n_steps = 9
-dt = 0.1
-[model]
-type = "flock"
-n_agents = 5
-[initial_state]
-velocity = [0.5, 0.2]
-[[keyframes]]
-type = "center_of_mass"
-step = 9
-target = [1.0, 0.5]
-[output]
-fps = 30
-steps_per_frame = 2
-"""
+FLOCK = scenario_text(name="flock4", n_steps=9, model='type = "flock"\nn_agents = 5',
+                      initial_state="velocity = [0.5, 0.2]", tables=("[output]\nfps = 30\nsteps_per_frame = 2",))
 
-CLOTH = """\
-name = "cloth3"
-n_steps = 6
-dt = 0.01
-[model]
-type = "cloth"
-rows = 3
-cols = 4
-[[keyframes]]
-type = "state"
-step = 6
-particles = { rows = [-1] }
-offset = [0.0, 0.1, 0.0]
-"""
+CLOTH = scenario_text(keyframe_table("state", 6, particles="{ rows = [-1] }", offset=[0.0, 0.1, 0.0]),
+                      name="cloth3", n_steps=6, dt=0.01, model='type = "cloth"\nrows = 3\ncols = 4', initial_state=None)
 
 
 # ---------------------------------------------------------------------------- readers (from the specs)

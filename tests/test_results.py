@@ -8,30 +8,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import scenario_text
 
 import ocp
 from ocp._files import atomic_write, to_json
 from ocp.export import results
 from ocp.scenario import scenario_from_text
 
-TEXT = """\
-name = "tiny"
-n_steps = 8
-dt = 0.1
-[model]
-type = "flock"
-n_agents = 4
-[initial_state]
-velocity = [0.5, 0.0]
-[[keyframes]]
-type = "center_of_mass"
-step = 8
-target = [1.0, 0.5]
-[solver]
-max_iter = 5
-[output]
-fps = 10
-"""
+TEXT = scenario_text(tables=("[solver]\nmax_iter = 5", "[output]\nfps = 10"))
 
 
 @pytest.fixture(scope="module")

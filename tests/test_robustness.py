@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import keyframe_table, scenario_text
 
 import models
 import ocp
@@ -29,47 +30,11 @@ from ocp.solvers import ipopt_setup
 
 ROOT = Path(__file__).resolve().parents[1]
 
-FLOCK = """\
-name = "tiny"
-n_steps = 10
-dt = 0.1
+FLOCK = scenario_text(keyframe_table("center_of_mass", 5, target=[1.0, 0.0]), n_steps=10, initial_state="",
+                      tables=('[solver]\nname = "lbfgs"\nmax_iter = 3', "[output]\nfps = 12"), spaced=True)
 
-[model]
-type = "flock"
-n_agents = 4
-
-[initial_state]
-
-[[keyframes]]
-type = "center_of_mass"
-step = 5
-target = [1.0, 0.0]
-
-[solver]
-name = "lbfgs"
-max_iter = 3
-
-[output]
-fps = 12
-"""
-
-CLOTH = """\
-name = "sheet"
-n_steps = 5
-dt = 0.01
-
-[model]
-type = "cloth"
-rows = 3
-cols = 3
-
-[initial_state]
-
-[[keyframes]]
-type = "center_of_mass"
-step = 5
-target = [0.5, 0.0, 0.5]
-"""
+CLOTH = scenario_text(keyframe_table("center_of_mass", 5, target=[0.5, 0.0, 0.5]), name="sheet", n_steps=5, dt=0.01,
+                      model='type = "cloth"\nrows = 3\ncols = 3', initial_state="", spaced=True)
 
 
 def _error(text, *patterns):
@@ -371,23 +336,9 @@ def test_a_moderate_excursion_is_not_divergence():
 
 
 def test_a_nan_run_from_the_cli_is_saved_with_its_diagnosis(tmp_path):
-    text = """\
-name = "stiff"
-n_steps = 200
-dt = 0.081
-[model]
-type = "cloth"
-rows = 4
-cols = 4
-[initial_state]
-[[keyframes]]
-type = "center_of_mass"
-step = 200
-target = [0.5, 0.2, 0.5]
-[solver]
-max_iter = 3
-codegen = false
-"""
+    text = scenario_text(keyframe_table("center_of_mass", 200, target=[0.5, 0.2, 0.5]), name="stiff", n_steps=200,
+                         dt=0.081, model='type = "cloth"\nrows = 4\ncols = 4', initial_state="",
+                         tables=("[solver]\nmax_iter = 3\ncodegen = false",))
     (tmp_path / "stiff.toml").write_text(text)
     proc = _cli("run", "stiff.toml", "--out", "out", "--no-pictures", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr

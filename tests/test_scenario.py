@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import keyframe_table, scenario_text
 
 import ocp
 from ocp import scenario as sc
@@ -21,49 +22,12 @@ def _shipped(name):
     return SCENARIOS / f"{name}.toml"
 
 
-FLOCK = """\
-name = "tiny"
-n_steps = 10
-dt = 0.1
-alpha = 1e-3
-
-[model]
-type = "flock"
-n_agents = 4
-
-[initial_state]
-velocity = [0.5, 0.0]
-
-[[keyframes]]
-type = "center_of_mass"
-step = 5
-target = [1.0, 0.0]
-
-[[keyframes]]
-type = "shape"
-step = 10
-weight = 2.0
-rectangles = [[1.0, 0.0, 1.0, 1.0]]
-
-[solver]
-name = "lbfgs"
-max_iter = 7
-
-[solver.lbfgs]
-gtol = 1e-6
-
-[solver.ipopt]
-tol = 1e-5
-
-[output]
-fps = 12
-steps_per_frame = 2
-
-[smoke]
-n_agents = 3
-n_steps = 4
-max_iter = 2
-"""
+FLOCK = scenario_text(
+    keyframe_table("center_of_mass", 5, target=[1.0, 0.0]),
+    keyframe_table("shape", 10, weight=2.0, rectangles=[[1.0, 0.0, 1.0, 1.0]]),
+    n_steps=10, settings="alpha = 1e-3", spaced=True,
+    tables=('[solver]\nname = "lbfgs"\nmax_iter = 7', "[solver.lbfgs]\ngtol = 1e-6", "[solver.ipopt]\ntol = 1e-5",
+            "[output]\nfps = 12\nsteps_per_frame = 2", "[smoke]\nn_agents = 3\nn_steps = 4\nmax_iter = 2"))
 
 
 def _error(text, match=None) -> str:

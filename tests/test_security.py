@@ -18,6 +18,7 @@ from pathlib import Path
 import helpers
 import numpy as np
 import pytest
+from helpers import scenario_text
 
 import ocp
 from ocp.cli import main
@@ -25,24 +26,7 @@ from ocp.export import result_file, results
 from ocp.scenario import scenario_from_text
 from ocp.solvers import ipopt_options
 
-TEXT = """\
-name = "tiny"
-n_steps = 8
-dt = 0.1
-[model]
-type = "flock"
-n_agents = 4
-[initial_state]
-velocity = [0.5, 0.0]
-[[keyframes]]
-type = "center_of_mass"
-step = 8
-target = [1.0, 0.5]
-[solver]
-name = "ipopt"
-max_iter = 3
-codegen = false
-"""
+TEXT = scenario_text(tables=('[solver]\nname = "ipopt"\nmax_iter = 3\ncodegen = false',))
 
 @pytest.fixture(scope="module")
 def evil_library(tmp_path_factory):

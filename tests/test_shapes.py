@@ -6,7 +6,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
-from helpers import FD_STEP
+from helpers import FD_STEP, keyframe_table, scenario_text
 
 import models
 import ocp
@@ -147,28 +147,20 @@ def test_bad_margin_is_refused_with_the_fix(margin, message):
         ocp.ShapeKeyframe(0, RECT, margin=margin)
 
 
-SCENARIO = """
-n_steps = 4
-dt = 0.1
-[model]
-type = "free_particles"
-n_particles = 3
-[[keyframes]]
-type = "shape"
-step = 4
-rectangles = [[0.0, 0.0, 4.0, 2.0]]
-{extra}
-"""
+def _scenario(extra: str) -> str:
+    shape = keyframe_table("shape", 4, rectangles=[[0.0, 0.0, 4.0, 2.0]])
+    return scenario_text(f"{shape}\n{extra}", name=None, n_steps=4, model='type = "free_particles"\nn_particles = 3',
+                         initial_state=None)
 
 
 def test_scenario_margin_and_fill_keys():
-    kf = scenario_from_text(SCENARIO.format(extra="margin = 0.05\nfill = 0.0")).problem.keyframes[0]
+    kf = scenario_from_text(_scenario(extra="margin = 0.05\nfill = 0.0")).problem.keyframes[0]
     assert (kf.inset, kf.fill) == (0.05, 0.0)
-    kf = scenario_from_text(SCENARIO.format(extra="")).problem.keyframes[0]
+    kf = scenario_from_text(_scenario(extra="")).problem.keyframes[0]
     assert (kf.inset, kf.fill) == (DEFAULT_MARGIN, DEFAULT_FILL)
     for bad, words in (("margin = 1.5", "inradius"), ("margin = -1.0", "margin"), ('margin = "big"', "margin")):
         with pytest.raises(ValueError, match=words):
-            scenario_from_text(SCENARIO.format(extra=bad))
+            scenario_from_text(_scenario(extra=bad))
 
 
 # ---------------------------------------------------------------------------- a small solve

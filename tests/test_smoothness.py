@@ -13,6 +13,7 @@ import re
 import helpers
 import numpy as np
 import pytest
+from helpers import keyframe_table, scenario_text
 
 import ocp
 from ocp import codegen
@@ -206,22 +207,10 @@ def test_problem_refuses_bad_smoothness():
     assert kept.smoothness == 0.5 and "smoothness=0.5" in repr(kept)
 
 
-SCENARIO = """\
-n_steps = 10
-dt = 0.1
-alpha = 1e-3
-smoothness = 0.25
-
-[model]
-type = "free_particles"
-n_particles = 2
-dim = 2
-
-[[keyframes]]
-type = "center_of_mass"
-step = 10
-target = [1.0, 0.0]
-"""
+SCENARIO = scenario_text(
+    keyframe_table("center_of_mass", 10, target=[1.0, 0.0]), name=None, n_steps=10,
+    settings="alpha = 1e-3\nsmoothness = 0.25", model='type = "free_particles"\nn_particles = 2\ndim = 2',
+    initial_state=None, spaced=True)
 
 
 def test_scenario_key_reaches_the_problem():

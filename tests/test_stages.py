@@ -9,80 +9,27 @@ import sys
 
 import numpy as np
 import pytest
+from helpers import keyframe_table, scenario_text
 
 import ocp
 from ocp import scenario as sc
 
-FLOCK = """\
-name = "staged"
-n_steps = 12
-dt = 0.1
-alpha = 1e-3
+FLOCK = scenario_text(
+    keyframe_table("center_of_mass", 6, target=[1.0, 0.5]),
+    keyframe_table("state", 12, particles=[0, 1], offset=[2.0, 0.0]),
+    name="staged", n_steps=12, settings="alpha = 1e-3", model='type = "flock"\nn_agents = 5', initial_state=None,
+    tables=('[[stages]]\nname = "first"\nkeyframes = [1]\nweights = [3.0]\nalpha = 1e-2\nsmoothness = 0.5\n'
+            "max_iter = 5\nsmoke = { max_iter = 2 }",
+            "[[stages]]\nkeyframes = [2, 1]\nmax_iter = 4",
+            '[solver]\nname = "lbfgs"\nmax_iter = 6\ncodegen = false'), spaced=True)
 
-[model]
-type = "flock"
-n_agents = 5
-
-[[keyframes]]
-type = "center_of_mass"
-step = 6
-target = [1.0, 0.5]
-
-[[keyframes]]
-type = "state"
-step = 12
-particles = [0, 1]
-offset = [2.0, 0.0]
-
-[[stages]]
-name = "first"
-keyframes = [1]
-weights = [3.0]
-alpha = 1e-2
-smoothness = 0.5
-max_iter = 5
-smoke = { max_iter = 2 }
-
-[[stages]]
-keyframes = [2, 1]
-max_iter = 4
-
-[solver]
-name = "lbfgs"
-max_iter = 6
-codegen = false
-"""
-
-CLOTH = """\
-name = "staged_cloth"
-n_steps = 10
-dt = 0.01
-alpha = 1e-4
-
-[model]
-type = "cloth"
-rows = 5
-cols = 5
-integrator = "implicit_euler"
-
-[[keyframes]]
-type = "state"
-step = 10
-particles = { rows = [-1] }          # the free bottom row at any resolution
-offset = [0.0, 0.2, 0.1]
-
-[[stages]]
-name = "coarse"
-rows = 3
-cols = 3
-n_steps = 5
-max_iter = 5
-
-[solver]
-name = "lbfgs"
-max_iter = 5
-codegen = false
-"""
+CLOTH = scenario_text(
+    keyframe_table("state", 10, particles="{ rows = [-1] }          # the free bottom row at any resolution",
+             offset=[0.0, 0.2, 0.1]),
+    name="staged_cloth", n_steps=10, dt=0.01, settings="alpha = 1e-4",
+    model='type = "cloth"\nrows = 5\ncols = 5\nintegrator = "implicit_euler"', initial_state=None,
+    tables=('[[stages]]\nname = "coarse"\nrows = 3\ncols = 3\nn_steps = 5\nmax_iter = 5',
+            '[solver]\nname = "lbfgs"\nmax_iter = 5\ncodegen = false'), spaced=True)
 
 
 def _error(text, match):
