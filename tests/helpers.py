@@ -11,7 +11,12 @@ free_particles : linear dynamics (free particles with gravity and drag), every k
 lq : the linear–quadratic problem with its closed-form optimum u*, φ* (optionally with smoothness β).
 shape_flock : a small flock with shape, centre-of-mass and velocity keyframes (2-D or 3-D).
 path_flock : a flock steered through two centre-of-mass keyframes.
+offset_flock : a flock sent to its own start shifted by an offset (code generation's problem).
+square_flock : a flock through a centre of mass into a square (2-D or 3-D).
+com_flock : n agents and one centre-of-mass keyframe (any size, for transfers between sizes).
+slow_build_flock : a flock whose multiple-shooting exact Hessian takes about a second to build.
 cloth : a 3×3 cloth pulled sideways (either integrator).
+free_cloth : an unpinned soft cloth of any resolution with the same mass, size and horizon.
 log_spring : one particle whose force is NaN beyond x = −1 (NaN inside a line search).
 slow_flock : a nonconvex problem that takes many seconds (time limits, determinism).
 planted_library : a shared library that writes a marker file if it is ever loaded (security tests).
@@ -182,12 +187,62 @@ def path_flock(n=6, n_steps=30):
     return ocp.KeyframeProblem(flock, x0, v0, n_steps, 0.1, kfs, alpha=1e-2)
 
 
+def offset_flock(target_offset=1.0, n_agents=6, n_steps=15, alpha=1e-3, weight=1.0):
+    """Flock(n_agents) with its start positions shifted by ``target_offset`` [m] as targets at the
+    last step (``weight``) and half that shift as the centre of mass halfway; dt = 0.05 s."""
+    model = models.Flock(n_agents)
+    x0, v0 = model.initial_state()
+    kfs = [ocp.StateKeyframe(step=n_steps, x=x0 + target_offset, weight=weight),
+           ocp.CenterOfMassKeyframe(step=n_steps // 2, target=np.full(2, 0.5 * target_offset))]
+    return ocp.KeyframeProblem(model, x0, v0, n_steps, 0.05, kfs, alpha=alpha)
+
+
+def square_flock(dim=2):
+    """6 agents moving at 0.5 m/s: the centre of mass at step 10 (weight 2), a unit square at step 20."""
+    flock = models.Flock(6, dim=dim, seed=2)
+    x0, v0 = flock.initial_state(velocity=np.r_[0.5, np.zeros(dim - 1)])
+    square = np.array([[1.5, -0.5], [2.5, -0.5], [2.5, 0.5], [1.5, 0.5]])
+    kfs = [ocp.CenterOfMassKeyframe(10, np.r_[1.0, 0.5, np.zeros(dim - 2)], weight=2.0),
+           ocp.ShapeKeyframe(20, square)]
+    return ocp.KeyframeProblem(flock, x0, v0, 20, 0.1, kfs, alpha=1e-2)
+
+
+def com_flock(n, seed=0):
+    """n agents (2-D), the centre of mass at (1, 0) at step 10; default α."""
+    flock = models.Flock(n, dim=2, seed=seed)
+    x0, v0 = flock.initial_state()
+    return ocp.KeyframeProblem(flock, x0, v0, 10, 0.1, [ocp.CenterOfMassKeyframe(10, (1.0, 0.0))])
+
+
+def slow_build_flock(n_steps=80):
+    """10 agents, a square at N/2 and the centre of mass at N: IPOPT's multiple-shooting exact Hessian
+    of it takes about 0.5 s to build at 80 steps and 0.9 s at 160 on an idle machine."""
+    flock = models.Flock(10, seed=1)
+    x0, v0 = flock.initial_state()
+    return ocp.KeyframeProblem(flock, x0, v0, n_steps, 0.1,
+                               [ocp.CenterOfMassKeyframe(n_steps, [2.0, 1.0]),
+                                ocp.ShapeKeyframe(n_steps // 2, [[0, 0], [1, 0], [1, 1], [0, 1]])])
+
+
 def cloth(n=3, n_steps=15, integrator="symplectic_euler", **params):
     """An n×n benchmark cloth pulled 0.2 m sideways at the last step."""
     model = models.Cloth.grid(n, n, integrator=integrator, **params)
     x0, v0 = model.initial_state()
     target = x0 + [0.0, 0.2, 0.0]
     return ocp.KeyframeProblem(model, x0, v0, n_steps, 0.01, [ocp.StateKeyframe(n_steps, x=target)], alpha=1e-4)
+
+
+def free_cloth(n, n_steps, controls=None, mass_total=0.09, **kw):
+    """An n×n unpinned, soft 0.3 m cloth of total mass ``mass_total`` [kg] over a 0.1 s horizon
+    (dt = 0.1 / n_steps), its centre of mass sent to (0.2, −0.1, 0.95): the same sheet at every
+    resolution, for transfers between them. ``kw`` goes to :class:`ocp.KeyframeProblem`."""
+    model = models.Cloth.grid(n, n, spacing=0.3 / (n - 1), plane="xy", pinned=(), mass=mass_total / n**2,
+                              origin=(0.0, 0.3, 1.0), stretch_stiffness=5.0, shear_stiffness=5.0,
+                              bend_stiffness=1.0, stretch_damping=0.005, shear_damping=0.005, bend_damping=0.001)
+    x0, v0 = model.initial_state()
+    dt = 0.1 / n_steps                                                 # a 0.1 s horizon
+    kf = ocp.CenterOfMassKeyframe(n_steps, target=(0.2, -0.1, 0.95))
+    return ocp.KeyframeProblem(model, x0, v0, n_steps, dt, [kf], alpha=1e-4, controls=controls, **kw)
 
 
 # ---------------------------------------------------------------------------- hard problems

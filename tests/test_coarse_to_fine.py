@@ -10,26 +10,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import load_example
+from helpers import com_flock as flock_problem
+from helpers import free_cloth as cloth_problem
 
 import models
 import ocp
 from ocp.coarse_to_fine import space_weights, time_weights
-
-
-def cloth_problem(n, n_steps, controls=None, mass_total=0.09, **kw):
-    cloth = models.Cloth.grid(n, n, spacing=0.3 / (n - 1), plane="xy", pinned=(), mass=mass_total / n**2,
-                              origin=(0.0, 0.3, 1.0), stretch_stiffness=5.0, shear_stiffness=5.0,
-                              bend_stiffness=1.0, stretch_damping=0.005, shear_damping=0.005, bend_damping=0.001)
-    x0, v0 = cloth.initial_state()
-    dt = 0.1 / n_steps                                                 # a 0.1 s horizon
-    kf = ocp.CenterOfMassKeyframe(n_steps, target=(0.2, -0.1, 0.95))
-    return ocp.KeyframeProblem(cloth, x0, v0, n_steps, dt, [kf], alpha=1e-4, controls=controls, **kw)
-
-
-def flock_problem(n, seed=0):
-    flock = models.Flock(n, dim=2, seed=seed)
-    x0, v0 = flock.initial_state()
-    return ocp.KeyframeProblem(flock, x0, v0, 10, 0.1, [ocp.CenterOfMassKeyframe(10, (1.0, 0.0))])
 
 
 # ---------------------------------------------------------------------------- the weights

@@ -19,8 +19,8 @@ from pathlib import Path
 import helpers
 import numpy as np
 import pytest
+from helpers import offset_flock as flock_problem
 
-import models
 import ocp
 from ocp import codegen
 from ocp.codegen import cache as _cache
@@ -40,14 +40,6 @@ def shared_cache(tmp_path_factory):
 @pytest.fixture(autouse=True)
 def _isolated_cache(shared_cache, monkeypatch):
     monkeypatch.setenv(codegen.CACHE_ENV, str(shared_cache))
-
-
-def flock_problem(target_offset=1.0, n_agents=6, n_steps=15, alpha=1e-3, weight=1.0):
-    model = models.Flock(n_agents)
-    x0, v0 = model.initial_state()
-    kfs = [ocp.StateKeyframe(step=n_steps, x=x0 + target_offset, weight=weight),
-           ocp.CenterOfMassKeyframe(step=n_steps // 2, target=np.full(2, 0.5 * target_offset))]
-    return ocp.KeyframeProblem(model, x0, v0, n_steps, 0.05, kfs, alpha=alpha)
 
 
 def free_problem():

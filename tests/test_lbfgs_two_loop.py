@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 from helpers import log_spring as log_spring_problem
 from helpers import slow_flock as slow_problem
+from helpers import square_flock as small_flock
 
-import models
 import ocp
 from ocp.solvers import StopSolve, lbfgs_memory, line_search
 from ocp.solvers.lbfgs import minimise_lean
@@ -32,15 +32,6 @@ TWO_LOOP = ocp.LBFGS(method="two-loop", codegen=False)
 def lq():
     """(problem, u*, φ*): the LQ problem with its closed-form optimum."""
     return helpers.lq()
-
-
-def small_flock(dim=2):
-    flock = models.Flock(6, dim=dim, seed=2)
-    x0, v0 = flock.initial_state(velocity=np.r_[0.5, np.zeros(dim - 1)])
-    square = np.array([[1.5, -0.5], [2.5, -0.5], [2.5, 0.5], [1.5, 0.5]])
-    kfs = [ocp.CenterOfMassKeyframe(10, np.r_[1.0, 0.5, np.zeros(dim - 2)], weight=2.0),
-           ocp.ShapeKeyframe(20, square)]
-    return ocp.KeyframeProblem(flock, x0, v0, 20, 0.1, kfs, alpha=1e-2)
 
 
 # ---------------------------------------------------------------------------- optima

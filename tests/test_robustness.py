@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpers import keyframe_table, scenario_text
+from helpers import slow_build_flock as _slow_build_problem
 
 import models
 import ocp
@@ -405,12 +406,6 @@ def test_generated_code_too_large_to_compile_falls_back_and_large_code_warns(mon
 
 
 # ---------------------------------------------------------------------------- IPOPT's set-up
-def _slow_build_problem(n_steps=80):
-    flock = models.Flock(10, seed=1)
-    x0, v0 = flock.initial_state()
-    return ocp.KeyframeProblem(flock, x0, v0, n_steps, 0.1,
-                               [ocp.CenterOfMassKeyframe(n_steps, [2.0, 1.0]),
-                                ocp.ShapeKeyframe(n_steps // 2, [[0, 0], [1, 0], [1, 1], [0, 1]])])
 
 
 def test_the_multiple_shooting_build_honours_the_time_limit():
