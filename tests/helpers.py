@@ -69,6 +69,16 @@ def directional_difference(fun, u, d, h=FD_STEP):
     return (fun(u + h * d) - fun(u - h * d)) / (2 * h)
 
 
+def assert_gradient_along_random_directions(problem, u, rng, h=FD_STEP, rtol=1e-6, n_directions=3):
+    """∇φ(u)ᵀd of ``problem`` agrees with the central difference of φ along d (step ``h``) to
+    ``rtol`` relative, for ``n_directions`` directions d drawn from ``rng`` (standard normal)."""
+    _, g = problem.objective_and_gradient(u)
+    for _ in range(n_directions):
+        d = rng.normal(size=problem.n_controls)
+        fd = directional_difference(problem.objective, u, d, h)
+        assert abs(fd - g @ d) <= rtol * abs(g @ d), f"finite difference {fd!r}, gradient {g @ d!r}"
+
+
 def quadratic_optimum(problem):
     """u* = −H⁻¹ g of a quadratic φ at u = 0 (exact for linear dynamics and a linear control map)."""
     u, p = ca.MX.sym("u", problem.n_controls), ca.MX.sym("p", problem.layout.size)

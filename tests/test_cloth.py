@@ -320,11 +320,7 @@ def test_gradient_matches_central_differences_in_contact(integrator, solver):
     assert min(in_contact) > 0  # every obstacle touches the cloth during the motion
     rng = np.random.default_rng(1)
     u = 0.5 * rng.normal(size=problem.n_controls)
-    _, g = problem.objective_and_gradient(u)
-    for _ in range(3):
-        d = rng.normal(size=problem.n_controls)
-        fd = helpers.directional_difference(problem.objective, u, d, FD_STEP)
-        assert abs(fd - g @ d) <= FD_RTOL * abs(g @ d)
+    helpers.assert_gradient_along_random_directions(problem, u, rng, FD_STEP, FD_RTOL)
 
 
 @pytest.mark.parametrize("integrator", ["symplectic_euler", "implicit_euler"])

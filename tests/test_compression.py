@@ -151,11 +151,7 @@ def test_gradient_with_the_clamp_matches_central_differences(start):
     problem = edge_problem(starts()[start])
     rng = np.random.default_rng(4)
     u = 1e-3 * rng.normal(size=problem.n_controls)
-    _, g = problem.objective_and_gradient(u)
-    for _ in range(3):
-        d = rng.normal(size=problem.n_controls)
-        fd = helpers.directional_difference(problem.objective, u, d, FD_STEP)
-        assert abs(fd - g @ d) <= FD_RTOL * abs(g @ d)
+    helpers.assert_gradient_along_random_directions(problem, u, rng, FD_STEP, FD_RTOL)
 
 
 def test_the_step_has_no_kink_at_the_rest_length():

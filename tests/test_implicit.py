@@ -142,11 +142,7 @@ def test_cg_gradient_matches_central_differences_in_contact(n):
         assert np.sum(ob.distance(traj.x.reshape(-1, 3)) < ob.smoothing) > 0  # both obstacles touch the cloth
     rng = np.random.default_rng(1)
     u = 0.05 * rng.normal(size=problem.n_controls)
-    _, g = problem.objective_and_gradient(u)
-    for _ in range(3):
-        d = rng.normal(size=problem.n_controls)
-        fd = helpers.directional_difference(problem.objective, u, d, FD_STEP)
-        assert abs(fd - g @ d) <= FD_RTOL * abs(g @ d)
+    helpers.assert_gradient_along_random_directions(problem, u, rng, FD_STEP, FD_RTOL)
 
 
 def test_cg_gradient_matches_the_direct_solve():
