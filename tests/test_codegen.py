@@ -19,8 +19,8 @@ from pathlib import Path
 import helpers
 import numpy as np
 import pytest
+from helpers import offset_flock as flock_problem
 
-import models
 import ocp
 from ocp import codegen
 from ocp.codegen import cache as _cache
@@ -40,14 +40,6 @@ def shared_cache(tmp_path_factory):
 @pytest.fixture(autouse=True)
 def _isolated_cache(shared_cache, monkeypatch):
     monkeypatch.setenv(codegen.CACHE_ENV, str(shared_cache))
-
-
-def flock_problem(target_offset=1.0, n_agents=6, n_steps=15, alpha=1e-3, weight=1.0):
-    model = models.Flock(n_agents)
-    x0, v0 = model.initial_state()
-    kfs = [ocp.StateKeyframe(step=n_steps, x=x0 + target_offset, weight=weight),
-           ocp.CenterOfMassKeyframe(step=n_steps // 2, target=np.full(2, 0.5 * target_offset))]
-    return ocp.KeyframeProblem(model, x0, v0, n_steps, 0.05, kfs, alpha=alpha)
 
 
 def free_problem():
@@ -199,7 +191,7 @@ def test_two_processes_compiling_at_once_both_succeed(tmp_path):
     assert "False" in (lines[0][0], lines[1][0])  # at least one of them compiled
     key = lines[0][1]
     assert _cache.Entry(tmp_path, key).verified()
-    assert not list(tmp_path.glob(".*.tmp"))  # no temporary file left behind
+    assert not list(tmp_path.glob(".*.tmp*"))  # no temporary file left behind
     # and a third process now finds it
     out, err = _spawn(0.0, tmp_path).communicate(timeout=120)
     assert out.split()[0] == "True", err
@@ -274,7 +266,7 @@ def test_unusable_cache_dir_warns_and_still_compiles(tmp_path):
 def test_compiler_failure_is_a_clear_error(tmp_path):
     with pytest.raises(codegen.CompileError, match="compiling the generated C failed"):
         free_problem().compile(flags=["--no-such-flag-xyz"], cache_dir=tmp_path)
-    assert not list(tmp_path.glob("*.so")) and not list(tmp_path.glob(".*.tmp"))
+    assert not list(tmp_path.glob("*.so")) and not list(tmp_path.glob(".*.tmp*"))
 
 
 def test_bad_arguments():

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .._files import atomic_path
+from ._positions import checked_positions
 from .links import index_rows, polylines
 
 __all__ = ["usd_available", "write_usd"]
@@ -53,11 +54,7 @@ def write_usd(path, positions, *, fps: float, start_frame: int = 1, faces=None, 
         from pxr import Gf, Sdf, Usd, UsdGeom, Vt
     except ImportError:
         raise ImportError(INSTALL) from None
-    pos = np.asarray(positions, dtype=np.float32)
-    if pos.ndim != 3 or pos.shape[2] != 3 or pos.shape[0] < 1:
-        raise ValueError(f"positions must be (n_frames, n_points, 3), got shape {pos.shape}")
-    if not np.all(np.isfinite(pos)):
-        raise ValueError("positions contain NaN or inf; nothing was written")
+    pos = checked_positions(positions)
     faces, edges = index_rows("faces", faces, pos.shape[1], 3), index_rows("edges", edges, pos.shape[1], 2)
     extent = float(np.ptp(pos.reshape(-1, 3), axis=0).max()) or 1.0
     w = float(width if width is not None else 0.02 * extent)
