@@ -2,10 +2,11 @@
 
 The layers, lowest first (docs/architecture.md): models → leaves → what the
 animator specifies → the maths → transcription → codegen → solvers → output →
-scenario → batch → cli. Every ``import`` counts, including those inside functions; the
-one exception is ``KeyframeProblem.compile()`` (problem → codegen). Within a
-layer any import is allowed, but no chain of imports may come back to where it
-started (a cycle).
+scenario → batch → cli. Every ``import`` counts, including those inside functions
+(a lazy import is an import), and there is no exception: ``problem.compile()``
+reaches codegen through a hook that codegen fills (``ocp.problem.register_compiler``).
+Within a layer any import is allowed, but no chain of imports may come back to where
+it started (a cycle).
 """
 
 from __future__ import annotations
@@ -30,8 +31,6 @@ LAYERS = [
     ["ocp.batch"],
     ["ocp.cli", "ocp.__main__"],
 ]
-#: (importer, imported): the documented upward imports.
-EXCEPTIONS = {("ocp.problem", "ocp.codegen")}
 FACADES = {"ocp"}  # ocp/__init__.py re-exports the whole API
 
 
@@ -92,8 +91,7 @@ GRAPH = _imports()
 
 @pytest.mark.parametrize("module", sorted(set(MODULES) - FACADES))
 def test_no_upward_import(module):
-    upward = sorted(m for m in GRAPH[module] if m not in FACADES and _layer(m) > _layer(module)
-                    and (module, m) not in EXCEPTIONS)
+    upward = sorted(m for m in GRAPH[module] if m not in FACADES and _layer(m) > _layer(module))
     assert not upward, f"{module} (layer {_layer(module)}) imports from higher layers: {upward}"
 
 
@@ -114,8 +112,6 @@ def test_no_import_cycle():
         state[m] = "open"
         stack.append(m)
         for d in sorted(GRAPH[m] - FACADES):
-            if (m, d) in EXCEPTIONS:
-                continue
             if state.get(d) == "open":
                 raise AssertionError("import cycle: " + " → ".join(stack[stack.index(d):] + [d]))
             if d not in state:
@@ -127,7 +123,3 @@ def test_no_import_cycle():
         if m not in state:
             visit(m)
 
-
-def test_the_exception_is_still_needed():
-    for importer, imported in EXCEPTIONS:
-        assert imported in GRAPH[importer], f"{importer} no longer imports {imported}: drop the exception"

@@ -27,17 +27,23 @@ compiler, its flags and the host CPU, and lives in ``$OCP_CACHE_DIR`` or
 problem never recompiles; a corrupt library is rebuilt; a missing compiler
 warns once (:class:`CodegenWarning`) and falls back to CasADi's virtual machine.
 
+``problem.compile(**options)`` is :func:`compile_problem`: importing this package
+registers it with :func:`ocp.problem.register_compiler` (``import ocp`` always
+does), so the problem layer below never imports codegen.
 """
 
 from __future__ import annotations
 
 from ..errors import CodegenWarning, CompileError
+from ..problem import register_compiler
 from . import cache
 from .cache import CACHE_ENV, default_cache_dir
 from .compile import DEFAULT_FLAGS, CompileInfo, compile_problem, generate_source
 from .standalone import export
 
 export_c = export  # the C export, named apart from ocp.export (animation files)
+
+register_compiler(compile_problem)  # what problem.compile() runs
 
 __all__ = [
     "CACHE_ENV",
