@@ -101,9 +101,9 @@ def _compiled_evaluation(job: dict, u: np.ndarray):
 
 def _jax_evaluation(name: str, u: np.ndarray):
     import jax
-    import run  # benchmarks/run.py: the scenario's JAX model
+    import scenarios  # benchmarks/scenarios.py: the scenario's JAX model
 
-    J = run.build(name, problem=False)[1]()
+    J = scenarios.build(name, problem=False)[1]()
     uj = jax.numpy.asarray(u.reshape(J.u_shape))
     jax.block_until_ready(J.value_and_grad(uj))      # jit-compiled and run once
     return lambda: jax.block_until_ready(J.value_and_grad(uj))
@@ -174,20 +174,20 @@ def memory_table_rows(row, jax: bool = True) -> str:
 
 # ---------------------------------------------------------------------------- run.py --memory
 def _scenario(name: str, repeats: int) -> dict:
-    import run  # benchmarks/run.py: scenarios, controls, round_robin
+    import scenarios  # benchmarks/scenarios.py: build, controls, round_robin
 
     from ocp._buffers import BufferedFunction
 
     print(f"[{name}] building and compiling", flush=True)
-    problem = run.build(name)[0]
+    problem = scenarios.build(name)[0]
     compiled = problem.compile()
-    u, p = run.controls(problem), compiled.parameters
+    u, p = scenarios.controls(problem), compiled.parameters
     fg = compiled.functions.objective_gradient
     direct = compiled.compile_info.native["objective_gradient"]
     old, new = BufferedFunction(fg), BufferedFunction(fg, direct)
     same = all(np.array_equal(a, b) for a, b in zip(old(u, p), new(u, p)))
     print(f"[{name}] timing ({repeats} rounds)", flush=True)
-    r = {"scenario": name, "bitwise": same} | run.round_robin({
+    r = {"scenario": name, "bitwise": same} | scenarios.round_robin({
         "warm_buffer": lambda: old(u, p), "warm_direct": lambda: new(u, p),
         "cold_buffer": lambda: BufferedFunction(fg)(u, p),
         "cold_direct": lambda: BufferedFunction(fg, direct)(u, p),
