@@ -11,6 +11,10 @@ Every public name is re-exported here. The public submodules are
 :mod:`ocp.plotting` (pictures) and :mod:`ocp.scenario` (TOML scenario files);
 everything else is internal even where its name has no underscore. The map of
 the package is docs/architecture.md.
+
+``ocp.plotting`` is imported at its first use (``ocp.plotting.…`` or
+``from ocp import plotting``), so that ``import ocp`` does not import matplotlib;
+heavy optional packages (dask, usd-core) are imported only where they are used.
 """
 
 
@@ -35,7 +39,7 @@ def _check_models_package() -> None:
 
 _check_models_package()
 
-from . import codegen, export, plotting, scenario  # noqa: E402
+from . import codegen, export, scenario  # noqa: E402
 from .adjoint import adjoint_gradient  # noqa: E402
 from .coarse_to_fine import CoarseToFine, solve_coarse_to_fine, transfer_controls  # noqa: E402
 from .controls import ControlMap, PerParticleForces, SharedForce, SplineForces, SubsetForces  # noqa: E402
@@ -98,3 +102,19 @@ __all__ = [
     "solve_coarse_to_fine",
     "transfer_controls",
 ]
+
+#: Public submodules imported at their first use (module __getattr__, PEP 562): their
+#: dependencies are heavy (matplotlib) and not needed to pose or solve a problem.
+_LAZY_SUBMODULES = ("plotting",)
+
+
+def __getattr__(name: str):
+    if name in _LAZY_SUBMODULES:
+        import importlib
+
+        return importlib.import_module(f"{__name__}.{name}")  # also binds ocp.<name>, so this runs once
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

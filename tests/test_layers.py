@@ -6,12 +6,21 @@ scenario → batch → cli. Every ``import`` counts, including those inside func
 (a lazy import is an import), and there is no exception: ``problem.compile()``
 reaches codegen through a hook that codegen fills (``ocp.problem.register_compiler``).
 Within a layer any import is allowed, but no chain of imports may come back to where
-it started (a cycle).
+it started (a cycle); the scripts in benchmarks/ may not import each other in a cycle either.
+
+The tree cannot regrow silently: no file in ``ocp/`` or ``models/`` over
+:data:`MAX_FILE_LINES` lines, no class over :data:`MAX_CLASS_LINES`. And ``import ocp``
+stays light: it does not import matplotlib, Dask or the other heavy optional
+packages (:data:`NOT_AT_IMPORT`), which load where they are used.
 """
 
 from __future__ import annotations
 
 import ast
+import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -32,6 +41,10 @@ LAYERS = [
     ["ocp.cli", "ocp.__main__"],
 ]
 FACADES = {"ocp"}  # ocp/__init__.py re-exports the whole API
+MAX_FILE_LINES = 400
+MAX_CLASS_LINES = 250
+#: Packages that ``import ocp`` must not import (pictures, batches, USD, the L-BFGS-B path: where used).
+NOT_AT_IMPORT = ("matplotlib", "dask", "distributed", "pxr", "PIL", "scipy.optimize")
 
 
 def _modules() -> dict[str, Path]:
@@ -105,21 +118,72 @@ def test_only_the_facade_imports_the_facade():
     assert not users, f"modules importing the ocp package itself (import the module you need): {users}"
 
 
-def test_no_import_cycle():
+def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """The first import cycle of ``graph`` (module -> the modules it imports) as [a, b, …, a], or None."""
     state, stack = {}, []
 
     def visit(m):
         state[m] = "open"
         stack.append(m)
-        for d in sorted(GRAPH[m] - FACADES):
+        for d in sorted(graph[m]):
             if state.get(d) == "open":
-                raise AssertionError("import cycle: " + " → ".join(stack[stack.index(d):] + [d]))
-            if d not in state:
-                visit(d)
+                return stack[stack.index(d):] + [d]
+            if d not in state and (found := visit(d)):
+                return found
         stack.pop()
         state[m] = "done"
+        return None
 
-    for m in sorted(GRAPH):
-        if m not in state:
-            visit(m)
+    for m in sorted(graph):
+        if m not in state and (found := visit(m)):
+            return found
+    return None
 
+
+def test_no_import_cycle():
+    cycle = _cycle({m: deps - FACADES for m, deps in GRAPH.items()})
+    assert cycle is None, "import cycle: " + " → ".join(cycle or ())
+
+
+def test_no_import_cycle_among_the_benchmarks():
+    scripts = {path.stem: path for path in sorted((ROOT / "benchmarks").glob("*.py"))}
+    graph = {}
+    for name, path in scripts.items():
+        tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
+        names = {a.name for node in ast.walk(tree) if isinstance(node, ast.Import) for a in node.names}
+        names |= {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) and not node.level}
+        graph[name] = {n for n in names if n in scripts and n != name}
+    cycle = _cycle(graph)
+    assert cycle is None, "import cycle among benchmarks/*.py: " + " → ".join(cycle or ())
+
+
+def _sources():
+    return sorted(p for package in ("ocp", "models") for p in (ROOT / package).rglob("*.py"))
+
+
+def test_no_file_too_long():
+    long = {str(p.relative_to(ROOT)): n for p in _sources()
+            if (n := len(p.read_text(encoding="utf-8").splitlines())) > MAX_FILE_LINES}
+    assert not long, f"files over {MAX_FILE_LINES} lines (split them by concept): {long}"
+
+
+def test_no_class_too_long():
+    long = {}
+    for path in _sources():
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+            if isinstance(node, ast.ClassDef) and node.end_lineno - node.lineno + 1 > MAX_CLASS_LINES:
+                long[f"{path.relative_to(ROOT)}:{node.name}"] = node.end_lineno - node.lineno + 1
+    assert not long, f"classes over {MAX_CLASS_LINES} lines (split them by concept): {long}"
+
+
+def test_import_ocp_leaves_heavy_optional_packages_alone():
+    """In a fresh interpreter ``import ocp`` imports none of NOT_AT_IMPORT; ``ocp.plotting`` then loads matplotlib."""
+    code = ("import json, sys; import ocp; before = sorted(m for m in {names} if m in sys.modules); "
+            "ocp.plotting.save_pictures; print(json.dumps([before, 'matplotlib' in sys.modules]))")
+    env = os.environ | {"PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.run([sys.executable, "-c", code.format(names=list(NOT_AT_IMPORT))], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    loaded, plotting_loads_matplotlib = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert loaded == [], f"import ocp imports {loaded}: import them where they are used"
+    assert plotting_loads_matplotlib

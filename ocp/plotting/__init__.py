@@ -7,9 +7,9 @@ path, atomically. They build matplotlib ``Figure`` objects directly, never
 pyplot, so they need no display and leave an interactive session's backend
 alone.
 
-``import ocp`` imports this package and so matplotlib (its ``Figure`` and
-animation writers, not pyplot): a known start-up cost, accepted so that the
-pictures are always at hand.
+This package imports matplotlib (its ``Figure`` and animation writers, not
+pyplot), so ``import ocp`` does not import it: ``ocp.plotting`` is imported at
+its first use (the module ``__getattr__`` of ocp/__init__.py).
 
 * :mod:`.storyboard`: :func:`plot_storyboard`, a panel for the start and each keyframe.
 * :mod:`.effort`: :func:`plot_effort`, the control force per particle over time.

@@ -41,7 +41,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.optimize
 from scipy.linalg import blas
 from threadpoolctl import threadpool_limits
 
@@ -196,6 +195,8 @@ class LBFGS(AbstractSolver):
     def _run_scipy(self, tracker: Tracker, u0: np.ndarray, f0: float, g0: np.ndarray,
                    stats: dict) -> tuple[Status, str, int]:
         """scipy's L-BFGS-B from u0 (recorded; L-BFGS-B evaluates it again): (status, message, iterations)."""
+        import scipy.optimize  # here, not at the top: ~0.3 s that import ocp need not pay
+
         problem = tracker.problem
 
         def fun(u):
