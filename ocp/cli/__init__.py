@@ -5,10 +5,11 @@ shows an example). Exit codes: 0 done (converged or stopped at a limit), 1 an
 error (a message, no traceback), 2 bad usage, 130 interrupted by Ctrl-C after
 saving the best iterate.
 
-parser.py builds the argparse parser, commands.py holds the commands,
-session.py runs one solve (progress, periodic saves, Ctrl-C), progress.py
-prints its progress lines, batch.py is ``keyframe batch`` (:mod:`ocp.batch`) and
-blend.py writes a Blender scene.
+parser.py builds the argparse parser; solving.py (run, resume, compare) and
+replay.py (simulate, export, codegen) hold the commands, inputs.py what they read
+and report.py what they print, write and return; session.py runs one solve
+(progress, periodic saves, Ctrl-C), progress.py prints its progress lines,
+batch.py is ``keyframe batch`` (:mod:`ocp.batch`) and blend.py writes a Blender scene.
 """
 
 from __future__ import annotations
@@ -18,8 +19,8 @@ import os
 import sys
 
 from ..errors import CompileError
-from .commands import EXIT_ERROR, EXIT_INTERRUPTED, EXIT_OK
 from .parser import build_parser
+from .report import EXIT_ERROR, EXIT_INTERRUPTED, EXIT_OK
 from .session import warn
 
 __all__ = ["main", "build_parser"]

@@ -29,7 +29,7 @@ from ..keyframes import CenterOfMassKeyframe, StateKeyframe
 from ..plotting import keyframe_label
 from ..plotting.draw import union_outline
 from ..shapes import ShapeKeyframe
-from .commands import _scenario_from_result, load_saved
+from .inputs import load_saved, scenario_from_result
 from .session import say
 
 __all__ = ["INSTALL_BLENDER", "add_blend_command", "blender_path", "cmd_blend"]
@@ -82,7 +82,7 @@ def cmd_blend(args) -> int:
     options = {"fps": args.fps, "start_frame": args.start_frame}
     (pc2,) = export_result(result, "pc2", blend.parent, name=blend.stem, **options)
     plan = export_plan(result, **options)
-    scenario = _scenario_from_result(result, source)
+    scenario = scenario_from_result(result, source)
     job = {"mesh": {"name": name, "vertices": _xyz(result.x[0]).tolist(),
                     "faces": [] if result.faces is None else np.asarray(result.faces).tolist()},
            "pc2": pc2.name, "frame_start": plan.start_frame, "frame_end": plan.last_frame, "fps": plan.fps,

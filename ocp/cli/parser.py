@@ -1,7 +1,7 @@
 """The argparse parser of ``keyframe`` / ``python -m ocp``: one sub-parser per command.
 
-Each sub-parser sets ``func`` to its command in :mod:`ocp.cli.commands`; its help
-ends with an example.
+Each sub-parser sets ``func`` to its command (:mod:`ocp.cli.solving`,
+:mod:`ocp.cli.replay`); its help ends with an example.
 """
 
 from __future__ import annotations
@@ -12,7 +12,8 @@ from ..export import FORMATS
 from ..solvers import available_solvers
 from .batch import add_batch
 from .blend import add_blend_command
-from .commands import cmd_codegen, cmd_compare, cmd_export, cmd_resume, cmd_run, cmd_simulate
+from .replay import cmd_codegen, cmd_export, cmd_simulate
+from .solving import cmd_compare, cmd_resume, cmd_run
 
 __all__ = ["build_parser"]
 
