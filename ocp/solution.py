@@ -1,5 +1,6 @@
 """The result of :func:`ocp.solve`: an immutable :class:`Solution` with a :class:`Status`,
-and the :class:`Iterate` a progress callback receives once per iteration."""
+the :class:`Iterate` a progress callback receives once per iteration, and :class:`SolvedMotion`,
+what a Solution and an :class:`ocp.Result` share beyond their motion."""
 
 from __future__ import annotations
 
@@ -8,7 +9,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Iterate", "Solution", "Status"]
+from .trajectory import Motion
+
+__all__ = ["Iterate", "Solution", "SolvedMotion", "Status"]
 
 
 class Status(enum.Enum):
@@ -64,9 +67,27 @@ class Iterate:
         return self.time - self.time_evaluation
 
 
+class SolvedMotion(Motion):
+    """A :class:`ocp.Motion` with the controls that made it and how they were found:
+    the base of :class:`Solution` and :class:`ocp.Result` (the convergence and effort plots read it).
+
+    u : the controls, shaped ``problem.u_shape`` [N].
+    history, history_time : (n_history,) objective φ at the start and after each iteration,
+        and the wall time [s] of each (empty for a simulation).
+    solver : the solver's name ("" for a simulation).
+    stats : the solver's statistics (``stats["method"]`` names the L-BFGS method).
+    """
+
+    u: np.ndarray
+    history: np.ndarray
+    history_time: np.ndarray
+    solver: str
+    stats: dict
+
+
 @dataclass(frozen=True, eq=False)
-class Solution:
-    """Optimal (or best found) controls and their trajectory.
+class Solution(SolvedMotion):
+    """Optimal (or best found) controls and their trajectory (a :class:`ocp.Motion`).
 
     Attributes
     ----------
@@ -83,6 +104,7 @@ class Solution:
     history_time : (iterations+1,) wall time [s] of each history entry.
     solver : the solver's name ("lbfgs", "ipopt", "ipopt-ms").
     stats : solver details, by key (the table below).
+    dt : the problem's step size [s], set by :func:`ocp.solve` (a solver may leave it None).
 
     ``stats`` keys. Every solver sets the first block; the others only the
     solver named.
@@ -135,6 +157,7 @@ class Solution:
     history_time: np.ndarray
     solver: str
     stats: dict = field(default_factory=dict)
+    dt: float | None = None
 
     @property
     def success(self) -> bool:

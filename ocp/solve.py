@@ -26,7 +26,8 @@ def solve(problem: KeyframeProblem, solver: AbstractSolver | None = None, u0=Non
     The inputs are validated before any work. The result holds the best
     iterate found, whatever the reason the solver stopped (see ``status``).
     With ``problem.control_scale`` the solver runs on ``problem.scaled()`` (ũ = u / s)
-    and everything it returns or calls back with is mapped to u [N].
+    and everything it returns or calls back with is mapped to u [N]. The Solution's
+    ``dt`` is ``problem.dt`` (a solver may leave it None), so it is a complete motion.
     """
     if not isinstance(problem, KeyframeProblem):
         raise TypeError(f"problem must be an ocp.KeyframeProblem, got {type(problem).__name__}")
@@ -38,8 +39,11 @@ def solve(problem: KeyframeProblem, solver: AbstractSolver | None = None, u0=Non
     if solver.codegen:
         problem = problem.compile()
     if problem.scale is None:
-        return solver.run(problem, u0)
-    callback = getattr(solver, "callback", None)
-    if callback is not None and dataclasses.is_dataclass(solver):
-        solver = dataclasses.replace(solver, callback=problem.physical_callback(callback))
-    return problem.physical_solution(solver.run(problem.scaled(), problem.to_scaled(u0)))
+        solution = solver.run(problem, u0)
+    else:
+        if solver.callback is not None:
+            solver = solver.replace(callback=problem.physical_callback(solver.callback))
+        solution = problem.physical_solution(solver.run(problem.scaled(), problem.to_scaled(u0)))
+    if not isinstance(solution, Solution):
+        raise TypeError(f"{type(solver).__name__}.run returned a {type(solution).__name__}, not an ocp.Solution")
+    return solution if solution.dt == problem.dt else dataclasses.replace(solution, dt=problem.dt)

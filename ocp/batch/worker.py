@@ -40,7 +40,9 @@ SAVE_EVERY = 30.0
 def build(task, callback=None):
     """(scenario, solver, u0) of a task; the problem compiled first when the solver uses generated C.
 
-    callback : the solver's per-iteration callback (an :class:`ocp.Iterate` each), or None.
+    callback : the solver's per-iteration callback (an :class:`ocp.Iterate` each), or None;
+        with max_iter and time_limit one of the settings every registered solver takes
+        (:data:`ocp.solvers.RUN_SETTINGS`).
     """
     scenario = scenario_from_text(task.text, source=task.source, path=None if task.path is None else Path(task.path),
                                   smoke=task.smoke, name=task.group)
@@ -95,8 +97,7 @@ def run_task(task, out: str) -> dict:
                           time_compile=float(getattr(info, "time_compile", 0.0) or 0.0))
             solution = solve(scenario.problem, solver, u0=u0)
             t_save = time.perf_counter()
-            result = Result.from_solution(solution, dt=scenario.problem.dt, metadata=scenario.record(),
-                                          faces=scenario.faces)
+            result = Result.from_solution(solution, metadata=scenario.record(), faces=scenario.faces)
             result = dataclasses.replace(result, stats=dict(result.stats, batch=task.identity()))
             folder = Path(out) / task.name
             path = save_result(result, folder / "result.npz")

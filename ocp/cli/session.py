@@ -119,9 +119,9 @@ class SolveSession:
         self.result_path = Path(result_path)
         self.previous = previous
         self.quiet = quiet
+        # the settings every registered solver takes (ocp.solvers.RUN_SETTINGS; see ocp.AbstractSolver)
         self.solver = scenario.solver(solver_name, max_iter=max_iter, time_limit=time_limit,
                                       callback=self._on_iterate)
-        # A registered solver need not declare these (see ocp.solvers.AbstractSolver).
         if self.solver.codegen:
             t = time.perf_counter()
             if not quiet:
@@ -134,7 +134,7 @@ class SolveSession:
         self.skip_pictures = False
         self.scenario = scenario
         self.progress = Progress(scenario.problem, label=solver_name if label is None else label, quiet=quiet,
-                                 max_iter=getattr(self.solver, "max_iter", None),
+                                 max_iter=self.solver.max_iter,
                                  save_every=save_every if save_every and save_every > 0 else None,
                                  on_save=self._save_running)
         self._stop: list[int] = []  # the Ctrl-C presses seen during the solve
@@ -158,8 +158,7 @@ class SolveSession:
                 self.save(result)
             return result, True
         with interrupts(hold=True):
-            result = Result.from_solution(solution, dt=problem.dt, previous=self.previous,
-                                          **provenance(self.scenario))
+            result = Result.from_solution(solution, previous=self.previous, **provenance(self.scenario))
             if self._stop and result.status != "INTERRUPTED":
                 result = _interrupted(result)
             self.save(result)

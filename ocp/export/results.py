@@ -40,6 +40,7 @@ import numpy as np
 
 from .. import _checks
 from .._files import atomic_write, to_json
+from ..solution import SolvedMotion
 from .result_file import FORMAT, FORMAT_VERSION, read_result_file, result_checksum
 
 __all__ = ["Result", "save_result", "load_result", "FORMAT_VERSION"]
@@ -49,8 +50,8 @@ METADATA_KEYS = ("scenario", "output")
 
 
 @dataclass(frozen=True, eq=False)
-class Result:
-    """A saved solve or simulation.
+class Result(SolvedMotion):
+    """A saved solve or simulation: a motion (:class:`ocp.Motion`) with its controls and record.
 
     Attributes
     ----------
@@ -96,33 +97,31 @@ class Result:
     created: str = ""
 
     @property
-    def n_steps(self) -> int:
-        return self.x.shape[0] - 1
-
-    @property
     def complete(self) -> bool:
         """False for a periodic save taken while the solve was still running."""
         return self.status != "RUNNING"
 
     @classmethod
-    def from_solution(cls, solution, *, dt: float, metadata: dict | None = None, faces=None,
+    def from_solution(cls, solution, *, dt: float | None = None, metadata: dict | None = None, faces=None,
                       previous: Result | None = None) -> Result:
         """A result from an :class:`ocp.Solution`.
 
-        dt : the problem's step size [s].
+        dt : the step size [s]; default the Solution's own (every Solution of :func:`ocp.solve`
+            has it), which a given dt must equal.
         metadata : {"scenario": {...}, "output": {...}}, what the result keeps of its
             scenario (``Scenario.record()``); None for a result made from a script.
         faces : (n_faces, 3) triangles of a mesh model, else None.
         previous : the result this solve was warm-started from; its history,
             counts and sessions are prepended.
         """
+        dt = _step_size(solution, dt)
         session = {"solver": solution.solver, "status": solution.status.name,
                    "iterations": int(solution.iterations), "wall_time": float(solution.wall_time)}
         merged = _merge_previous(previous, solution.history, solution.history_time, (session,),
                                  iterations=int(solution.iterations), n_evaluations=int(solution.n_evaluations),
                                  wall_time=float(solution.wall_time))
         return cls(u=np.asarray(solution.u, float), x=np.asarray(solution.x, float),
-                   v=np.asarray(solution.v, float), dt=_checks.real("dt", dt, positive=True),
+                   v=np.asarray(solution.v, float), dt=dt,
                    objective=float(solution.objective),
                    keyframe_errors=np.asarray(solution.keyframe_errors, float),
                    status=solution.status.name, solver=solution.solver, stats=to_json(solution.stats),
@@ -175,6 +174,17 @@ def _records(metadata: dict | None) -> dict:
         raise ValueError(f"metadata must be a dict with keys among {list(METADATA_KEYS)} "
                          f"(as Scenario.record() returns), got {keys}")
     return {key: dict(metadata.get(key) or {}) for key in METADATA_KEYS}
+
+
+def _step_size(solution, dt) -> float:
+    """dt [s] of a result made from ``solution``: its own, or the given one (which must agree)."""
+    own = getattr(solution, "dt", None)
+    if dt is None and own is None:
+        raise ValueError("Result.from_solution: this Solution has no dt (it was not made by ocp.solve); "
+                         "give dt=problem.dt")
+    if dt is not None and own is not None and float(dt) != float(own):
+        raise ValueError(f"Result.from_solution: dt={dt} differs from the Solution's own dt {own}; drop dt=")
+    return _checks.real("dt", own if dt is None else dt, positive=True)
 
 
 def _merge_previous(previous: Result | None, history, history_time, sessions: tuple, *,

@@ -1,12 +1,21 @@
 """The solvers: L-BFGS (the paper's optimiser) and IPOPT, behind one interface and one registry."""
 
-from .base import SOLVERS, AbstractSolver, SolverEntry, StopSolve, available_solvers, dataclass_options, register_solver
+from .base import (
+    RUN_SETTINGS,
+    SOLVERS,
+    AbstractSolver,
+    SolverEntry,
+    StopSolve,
+    available_solvers,
+    dataclass_options,
+    register_solver,
+)
 from .ipopt import Ipopt
 from .lbfgs import LBFGS
 from .progress import Column, ProgressPrinter
 
-__all__ = ["SOLVERS", "LBFGS", "AbstractSolver", "Column", "Ipopt", "ProgressPrinter", "SolverEntry", "StopSolve",
-           "available_solvers", "register_solver"]
+__all__ = ["RUN_SETTINGS", "SOLVERS", "LBFGS", "AbstractSolver", "Column", "Ipopt", "ProgressPrinter", "SolverEntry",
+           "StopSolve", "available_solvers", "register_solver"]
 
 # Deprecated option names a scenario may still set (LBFGS/Ipopt accept them with a DeprecationWarning).
 _DEPRECATED_OPTIONS = frozenset({"history"})
