@@ -143,10 +143,11 @@ def test_effort_plot_gives_keyframes_sharing_a_step_one_label_inside_the_axes():
 
 # ---------------------------------------------------------------------------- convergence
 def test_convergence_plot_draws_the_best_so_far_and_every_value_lighter():
-    from ocp.plotting._motion import Motion
     history = np.array([5.0, 3.0, 4.0, 2.0, 2.5, 1.0])  # rejected trial points are spikes
-    run = Motion(np.zeros((2, 1, 2)), history=history, history_time=np.arange(1.0, 7.0),
-                 solver="lbfgs", stats={"method": "two-loop"})
+    run = ocp.Solution(u=np.zeros((1, 1, 2)), x=np.zeros((2, 1, 2)), v=np.zeros((2, 1, 2)), objective=1.0,
+                       keyframe_errors=np.zeros(0), iterations=5, n_evaluations=6, wall_time=6.0,
+                       status=ocp.Status.CONVERGED, history=history, history_time=np.arange(1.0, 7.0),
+                       solver="lbfgs", stats={"method": "two-loop"}, dt=0.1)
     fig = ocp.plotting.plot_convergence({"lbfgs": run}, log_time=True)
     a1, a2 = fig.axes
     best = [ln for ln in a1.get_lines() if ln.get_linestyle() == "-"][0]

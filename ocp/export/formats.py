@@ -62,7 +62,7 @@ import numpy as np
 
 from .. import _checks
 from .._files import atomic_write, safe_name
-from .results import Result
+from ..trajectory import Motion
 
 __all__ = ["FORMATS", "FramePlan", "frame_steps", "frame_positions", "plan_frames", "sample_motion", "write_pc2",
            "write_mdd", "write_obj_sequence", "write_npz", "export_plan", "export_result",
@@ -258,10 +258,13 @@ def obstacle_meshes(obstacles, x) -> list[dict]:
     return out
 
 
-def export_result(result: Result, format: str, out, *, fps: float | None = None,
+def export_result(result: Motion, format: str, out, *, fps: float | None = None,
                   steps_per_frame: int | None = None, start_frame: float | None = None,
                   name: str | None = None, up: str = "y", obstacles=()) -> list[Path]:
-    """Export a :class:`ocp.export.Result` in ``format`` (one of :data:`FORMATS`) into folder ``out``.
+    """Export a motion in ``format`` (one of :data:`FORMATS`) into folder ``out``.
+
+    result : an :class:`ocp.Result` (its scenario gives the defaults of fps, start frame, name and
+        a cloth's faces), or any other :class:`ocp.Motion` (Solution, Trajectory).
 
     fps : default the scenario's ``[output]`` fps. The motion plays in real time
         unless ``steps_per_frame`` is given (:func:`plan_frames`; the scenario's
@@ -279,29 +282,30 @@ def export_result(result: Result, format: str, out, *, fps: float | None = None,
     if up not in UP_AXES:
         raise ValueError(f"up must be one of {', '.join(UP_AXES)}, got {up!r}")
     plan = export_plan(result, fps=fps, steps_per_frame=steps_per_frame, start_frame=start_frame)
-    name = safe_name(name or (result.scenario or {}).get("name") or "animation", "animation")
+    name = safe_name(name or (getattr(result, "scenario", None) or {}).get("name") or "animation", "animation")
+    faces = getattr(result, "faces", None)  # a Result's (cloth); none for a Solution or Trajectory
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if format == "npz":
         return [write_npz(out / f"{name}.npz", result.x, result.v, dt=result.dt, fps=plan.fps,
-                          faces=result.faces, plan=plan)]
+                          faces=faces, plan=plan)]
     pos = _positions(sample_motion(_xyz(result.x), result.dt, plan.times))
     if format == "usd":
         from .usd import write_usd  # optional dependency (usd-core)
         return [write_usd(out / f"{name}.usd", pos, fps=plan.fps, start_frame=plan.start_frame, name=name,
-                          faces=result.faces, obstacles=obstacle_meshes(obstacles, result.x))]
+                          faces=faces, obstacles=obstacle_meshes(obstacles, result.x))]
     padded = np.concatenate([np.repeat(pos[:1], plan.start_frame, axis=0), pos])  # Blender: frame F is sample F
     if format == "pc2":
         return [write_pc2(out / f"{name}.pc2", padded, start_frame=0.0)]
     if format == "mdd":
         return [write_mdd(out / f"{name}.mdd", padded, fps=plan.fps)]
-    return write_obj_sequence(out / f"{name}_obj", pos, result.faces, name=name, first=plan.start_frame, up=up)
+    return write_obj_sequence(out / f"{name}_obj", pos, faces, name=name, first=plan.start_frame, up=up)
 
 
-def export_plan(result: Result, *, fps: float | None = None, steps_per_frame: int | None = None,
+def export_plan(result: Motion, *, fps: float | None = None, steps_per_frame: int | None = None,
                 start_frame: float | None = None) -> FramePlan:
     """The :class:`FramePlan` :func:`export_result` uses for these arguments (defaults from ``[output]``)."""
-    output = result.output or {}
+    output = getattr(result, "output", None) or {}  # a Result's [output] settings
     if fps is None:
         fps = output.get("fps") or 1.0 / result.dt
     if steps_per_frame is not None:

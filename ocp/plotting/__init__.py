@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._motion import motion
+from ..solution import SolvedMotion
 from .animation import animate, ffmpeg_path, mp4_available
 from .effort import control_forces, plot_effort
 from .figures import plot_convergence, plot_keyframe_errors, plot_trajectories
@@ -57,7 +57,7 @@ def save_pictures(problem, result, folder, stem: str = "result", *, fps: float =
 
     problem : the :class:`ocp.KeyframeProblem` (keyframes; the uncontrolled motion).
     result : Solution or :class:`ocp.Result` (x, v, u; history for the convergence plot),
-        or a Trajectory (then taken as uncontrolled). Its dt, else ``problem.dt``.
+        or a Trajectory (then taken as uncontrolled): any :class:`ocp.Motion`, with its own dt.
     Writes ``STEM.gif`` (the motion with keyframe targets; uncontrolled motion grey in 2-D),
     ``STEM.mp4`` (when ffmpeg exists, or ``mp4=True``), ``STEM_storyboard.png`` (a panel
     for the start and each keyframe), ``STEM_keyframe_errors.png`` (each keyframe's error
@@ -68,9 +68,9 @@ def save_pictures(problem, result, folder, stem: str = "result", *, fps: float =
     folder holds only pictures of this result. Returns {kind: path}.
     """
     folder = Path(folder)
-    run = motion(result, dt=problem.dt)
-    traj = run.trajectory()
-    controlled = run.u is not None and bool(np.any(run.u != 0))
+    traj = result.trajectory()
+    solved = isinstance(result, SolvedMotion)
+    controlled = solved and bool(np.any(result.u != 0))
     ref = problem.simulate() if controlled else None
     ref_2d = ref if traj.x.shape[2] == 2 else None
     kfs = problem.keyframes
@@ -82,16 +82,16 @@ def save_pictures(problem, result, folder, stem: str = "result", *, fps: float =
         out["mp4"] = animate(traj, folder / f"{stem}.mp4", kfs, faces=faces, fps=fps, stride=stride,
                              reference=ref_2d, obstacles=obstacles)
     names = picture_paths(folder, stem)
-    plot_storyboard(problem, run, names["storyboard"], reference=ref, faces=faces, obstacles=obstacles)
+    plot_storyboard(problem, result, names["storyboard"], reference=ref, faces=faces, obstacles=obstacles)
     out["storyboard"] = names["storyboard"]
     curves = {"controlled": traj, "uncontrolled": ref} if controlled else {"uncontrolled": traj}
     plot_keyframe_errors(problem, curves, names["keyframe errors"])
     out["keyframe errors"] = names["keyframe errors"]
     if controlled:
-        plot_effort(problem, run, names["effort"])
+        plot_effort(problem, result, names["effort"])
         out["effort"] = names["effort"]
-    if convergence and run.history.size > 1:
-        plot_convergence({run.solver or "solve": run}, names["convergence"])
+    if convergence and solved and np.size(result.history) > 1:
+        plot_convergence({result.solver or "solve": result}, names["convergence"])
         out["convergence"] = names["convergence"]
     remove_pictures(folder, stem, keep=out)
     return out

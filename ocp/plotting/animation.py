@@ -18,7 +18,7 @@ from matplotlib.figure import Figure
 from .._files import atomic_path
 from ..keyframes import CenterOfMassKeyframe
 from ..shapes import ShapeKeyframe
-from ._motion import motion
+from ..trajectory import Motion, positions
 from .draw import FADED, draw_obstacles, draw_targets_2d, draw_targets_3d
 from .labels import keyframe_number
 
@@ -38,11 +38,11 @@ def animate(trajectory, path, keyframes=(), *, faces=None, fps: int = 20, stride
     obstacles : obstacles of :mod:`models.obstacles`, drawn in every frame (3-D).
     The file is written atomically; returns its path.
     """
-    run = motion(trajectory)
-    x, dt = run.x, run.dt
+    x = positions(trajectory)
+    dt = trajectory.dt if isinstance(trajectory, Motion) else None
     keyframes = tuple(keyframes)
     if x.shape[2] == 2:
-        fig, ax, targets, move = _layout_2d(x, keyframes, None if reference is None else motion(reference).x)
+        fig, ax, targets, move = _layout_2d(x, keyframes, None if reference is None else positions(reference))
     else:
         fig, ax, targets, move = _layout_3d(x, keyframes, faces, obstacles)
 

@@ -14,7 +14,7 @@ import casadi as ca
 import numpy as np
 from matplotlib.figure import Figure
 
-from ._motion import motion
+from ..solution import SolvedMotion
 from .figures import save_figure
 from .labels import keyframe_number, keyframes_by_step
 
@@ -53,10 +53,9 @@ def plot_effort(problem, result, path=None, *, title=None):
     problem : the :class:`ocp.KeyframeProblem`; result : a Solution or Result with its controls u.
     Given ``path`` the picture is written (atomically). Returns the figure.
     """
-    run = motion(result, dt=problem.dt)
-    if run.u is None:
+    if not isinstance(result, SolvedMotion):
         raise ValueError("the control-effort plot needs controls: pass a Solution or Result, not a Trajectory")
-    f = control_forces(problem, run.u)
+    f = control_forces(problem, result.u)
     norms = np.linalg.norm(f, axis=2)  # (n_steps, n_particles)
     t = np.arange(problem.n_steps) * problem.dt
     fig = Figure(figsize=(7.5, 3.8))

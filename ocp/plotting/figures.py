@@ -13,7 +13,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from .._files import atomic_path
-from ._motion import motion
+from ..trajectory import positions
 from .draw import draw_keyframe_states_2d, draw_obstacles, draw_targets_3d
 from .labels import keyframe_label, keyframe_unit, solver_title
 
@@ -39,7 +39,7 @@ def plot_trajectories(trajectory, keyframes=(), path=None, *, title=None, refere
     ax : an axis to draw on (then nothing is written); by default a new figure.
     Returns the figure.
     """
-    x = motion(trajectory).x
+    x = positions(trajectory)
     dim = x.shape[2]
     own = ax is None
     if own:
@@ -49,7 +49,7 @@ def plot_trajectories(trajectory, keyframes=(), path=None, *, title=None, refere
         fig = ax.figure
     if dim == 2:
         if reference is not None:
-            r = motion(reference).x
+            r = positions(reference)
             ax.plot(r[:, :, 0], r[:, :, 1], "-", color="0.8", lw=0.5)
             ax.plot([], [], "-", color="0.8", lw=1, label="uncontrolled paths")
         ax.plot(x[:, :, 0], x[:, :, 1], "-", color="tab:blue", lw=0.6, alpha=0.5)
@@ -111,14 +111,13 @@ def plot_convergence(solutions: dict, path=None, *, log_time: bool = False):
     fig = Figure(figsize=(10, 4))
     a1, a2 = fig.subplots(1, 2)
     for j, (name, sol) in enumerate(solutions.items()):
-        run = motion(sol)
         color = f"C{j % 10}"
-        label = solver_title(run.solver or name, run.stats) if name in _REGISTRY_NAMES else str(name)
-        h = np.maximum(np.asarray(run.history, float), 1e-300)
+        label = solver_title(sol.solver or name, sol.stats) if name in _REGISTRY_NAMES else str(name)
+        h = np.maximum(np.asarray(sol.history, float), 1e-300)
         h = np.where(np.isfinite(h), h, np.nan)
         best = np.fmin.accumulate(h) if h.size else h
         n = np.arange(h.size)
-        tt = np.asarray(run.history_time, float)
+        tt = np.asarray(sol.history_time, float)
         for a, xs in ((a1, n), (a2, tt)):
             a.semilogy(xs, h, ".", color=color, ms=3, alpha=0.3)
             a.semilogy(xs, best, "-", color=color, lw=1.5, label=label)
@@ -158,7 +157,7 @@ def plot_keyframe_errors(problem, trajectories: dict, path=None):
     units = sorted({keyframe_unit(kf) for kf in kfs})
     per_step = None
     for j, (label, value) in enumerate(trajectories.items()):
-        traj = motion(value, dt=problem.dt).trajectory()
+        traj = value.trajectory()
         Q = traj.q
         if per_step is None:
             per_step = errors_per_step(problem.functions.keyframe_errors, Q.shape[0])

@@ -21,7 +21,7 @@ from matplotlib.ticker import MaxNLocator
 
 from ..keyframes import CenterOfMassKeyframe
 from ..shapes import ShapeKeyframe
-from ._motion import motion
+from ..solution import SolvedMotion
 from .draw import TARGET_COLOR, TARGET_FILL, draw_obstacles, draw_targets_2d, draw_targets_3d
 from .figures import save_figure
 from .labels import keyframe_number, keyframe_unit, keyframes_by_step
@@ -52,12 +52,11 @@ def plot_storyboard(problem, result, path=None, *, reference=None, faces=None, o
     faces : (n_faces, 3) triangles of a cloth; obstacles : 3-D obstacles, drawn grey.
     Given ``path`` the picture is written (atomically). Returns the figure.
     """
-    run = motion(result, dt=problem.dt)
-    traj = run.trajectory()
-    controlled = run.u is not None and bool(np.any(run.u != 0))
+    traj = result.trajectory()
+    controlled = isinstance(result, SolvedMotion) and bool(np.any(result.u != 0))
     if reference is None and controlled:
         reference = problem.simulate()
-    ref = None if reference is None else motion(reference, dt=problem.dt).trajectory()
+    ref = None if reference is None else reference.trajectory()
     kfs = tuple(problem.keyframes)
     errors = problem.keyframe_errors(trajectory=traj)
     ref_errors = None if ref is None else problem.keyframe_errors(trajectory=ref)
