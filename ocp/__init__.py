@@ -49,12 +49,12 @@ from .export import (  # noqa: E402
 from .keyframes import CenterOfMassKeyframe, Keyframe, StateKeyframe  # noqa: E402
 from .problem import KeyframeProblem, ProblemFunctions  # noqa: E402
 from .scaling import CONTROL_SCALES, ScaledControls  # noqa: E402
-from .scenario import Scenario, load_scenario  # noqa: E402
+from .scenario import Scenario, load_scenario, register_model, register_solver  # noqa: E402
 from .shapes import ShapeKeyframe  # noqa: E402
 from .solution import Iterate, Solution, Status  # noqa: E402
 from .solve import solve  # noqa: E402
 from .solvers import LBFGS, AbstractSolver, Ipopt  # noqa: E402
-from .trajectory import Trajectory  # noqa: E402
+from .trajectory import Motion, Trajectory  # noqa: E402
 
 __all__ = [
     "CONTROL_SCALES",
@@ -70,6 +70,7 @@ __all__ = [
     "Iterate",
     "Keyframe",
     "KeyframeProblem",
+    "Motion",  # (s5-contract)
     "PerParticleForces",
     "ProblemFunctions",
     "Result",
@@ -92,6 +93,8 @@ __all__ = [
     "load_result",
     "load_scenario",
     "plotting",
+    "register_model",  # (s5-contract)
+    "register_solver",  # (s5-contract)
     "save_result",
     "scenario",
     "solve",

@@ -4,6 +4,7 @@
 that model's constructor parameters. ``[initial_state]`` holds explicit ``x``
 (n_particles, dim) [m] and ``v`` [m/s], or the keys of the model's generator
 (a flock's ``Flock.initial_state``, a lattice of free particles, a cloth's rest shape).
+:func:`register_model` adds a type: a model class of one's own, named in scenario files.
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ from models.flock import lattice
 from .. import _checks
 from .locate import _call, _Context, _init_params, _plain, _signature_params, _Table
 from .selection import _grid_indices
+
+__all__ = ["MODEL_TYPES", "register_model"]
 
 
 def _snake(name: str) -> str:
@@ -73,18 +76,26 @@ class _ModelType:
         return x, np.zeros((n, d)) if v is None else v
 
 
-class _FlockType(_ModelType):
-    """``models.Flock``; the initial state is explicit or ``Flock.initial_state``'s parameters."""
+class _ClassType(_ModelType):
+    """A model class built from its constructor's keywords (``models.Flock``, a registered model).
 
-    name = "flock"
-    size_keys = ("n_agents",)
-    model_class = Flock
+    The initial state is explicit x, v or, when the class has a method
+    ``initial_state(...) -> (x0, v0)``, that method's parameters (a flock's).
+    """
+
+    def __init__(self, name: str, model_class: type, size_keys=()):
+        self.name, self.model_class, self.size_keys = name, model_class, tuple(size_keys)
+
+    def _generator(self):
+        generator = getattr(self.model_class, "initial_state", None)
+        return generator if callable(generator) else None
 
     def initial_keys(self):
-        return ["x", "v"] + _signature_params(Flock.initial_state)
+        generator = self._generator()
+        return ["x", "v"] + ([] if generator is None else _signature_params(generator))
 
     def initial_state(self, model, table):
-        if "x" in table:
+        if "x" in table or self._generator() is None:
             extra = [k for k in table.data if k not in ("x", "v")]
             if extra:
                 table.fail(extra[0], f"{table.what} {extra[0]!r} cannot be combined with explicit x")
@@ -195,7 +206,52 @@ class _ClothType(_ModelType):
         return self._explicit(model, table, x=x + off, v=v)
 
 
-MODEL_TYPES: dict[str, _ModelType] = {t.name: t for t in (_FlockType(), _FreeParticlesType(), _ClothType())}
+#: ``[model] type`` -> how it is built; :func:`register_model` adds entries.
+MODEL_TYPES: dict[str, _ModelType] = {t.name: t for t in (_ClassType("flock", Flock, ("n_agents",)),
+                                                          _FreeParticlesType(), _ClothType())}
+_TYPE_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
+
+
+def register_model(name: str, model_class: type, *, size_keys=(), replace: bool = False) -> None:
+    """Make ``[model] type = name`` in scenario files build ``model_class``.
+
+    name : letters, digits and "_", starting with a letter. A name already registered
+        (flock, free_particles, cloth, or an earlier registration) is refused unless ``replace``.
+    model_class : the model's class. The keyword parameters of its constructor (a dataclass's
+        init fields) are the ``[model]`` keys besides ``type``; its instances are particle models
+        (:class:`models.ParticleModel`: n_particles, dim, masses, n_state, ``step_function(dt)``).
+        ``[initial_state]`` holds explicit ``x`` (n_particles, dim) [m] and ``v`` [m/s] (default 0)
+        or, when the class has a method ``initial_state(...) -> (x0, v0)``, that method's parameters.
+    size_keys : the ``[model]`` keys that set the model's size and that ``[smoke]`` may replace
+        (``[smoke]`` knows n_agents, n_particles, rows and cols).
+
+    Registration is per process (a batch's worker processes need it too). Every refusal is
+    a ValueError or TypeError naming the fix.
+    """
+    if not isinstance(name, str) or not _TYPE_NAME.fullmatch(name):
+        raise ValueError(f"register_model: the name must be letters, digits or '_', starting with a letter "
+                         f"(it is [model] type), got {name!r}")
+    if name in MODEL_TYPES and not replace:
+        existing = MODEL_TYPES[name].model_class
+        raise ValueError(f"register_model({name!r}): a model type named {name!r} is already registered "
+                         f"({existing.__module__}.{existing.__qualname__}); choose another name, or pass "
+                         "replace=True to replace it")
+    if not inspect.isclass(model_class):
+        raise TypeError(f"register_model({name!r}): give the model's class (its constructor's keywords are the "
+                        f"[model] keys), got {type(model_class).__name__} {model_class!r}")
+    if not callable(getattr(model_class, "step_function", None)):
+        raise TypeError(f"register_model({name!r}): {model_class.__qualname__} is not a particle model: it has no "
+                        "step_function(dt) method (see models.ParticleModel: n_particles, dim, masses, n_state, "
+                        "step_function(dt) -> casadi.Function)")
+    keys = _init_params(model_class)
+    if "type" in keys:
+        raise ValueError(f"register_model({name!r}): {model_class.__qualname__} has a parameter 'type', which "
+                         "[model] uses for the model type; rename the parameter")
+    unknown = [k for k in size_keys if k not in keys]
+    if unknown:
+        raise ValueError(f"register_model({name!r}): size key {unknown[0]!r} is not a parameter of "
+                         f"{model_class.__qualname__} (its parameters: {', '.join(keys)})")
+    MODEL_TYPES[name] = _ClassType(name, model_class, size_keys)
 
 
 def _read_model(ctx: _Context, top: _Table) -> tuple[_ModelType, object]:

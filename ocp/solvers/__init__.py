@@ -9,13 +9,14 @@ from .base import (
     available_solvers,
     dataclass_options,
     register_solver,
+    stopping_status,
 )
 from .ipopt import Ipopt
 from .lbfgs import LBFGS
 from .progress import Column, ProgressPrinter
 
 __all__ = ["RUN_SETTINGS", "SOLVERS", "LBFGS", "AbstractSolver", "Column", "Ipopt", "ProgressPrinter", "SolverEntry",
-           "StopSolve", "available_solvers", "register_solver"]
+           "StopSolve", "available_solvers", "register_solver", "stopping_status"]
 
 # Deprecated option names a scenario may still set (LBFGS/Ipopt accept them with a DeprecationWarning).
 _DEPRECATED_OPTIONS = frozenset({"history"})
