@@ -28,7 +28,7 @@ from models import capabilities
 from .._files import safe_name
 from ..export import export_plan, export_result, obstacle_meshes
 from ..plotting import keyframe_label
-from .commands import _scenario_from_result, load_saved
+from .inputs import load_saved, scenario_from_result
 from .session import say
 
 __all__ = ["INSTALL_BLENDER", "add_blend_command", "blend_job", "blend_targets", "blender_path", "cmd_blend",
@@ -78,7 +78,7 @@ def cmd_blend(args) -> int:
     blend = Path(args.out) if args.out else folder / f"{name}.blend"
     if blend.suffix != ".blend":
         raise ValueError(f"--out must name a .blend file, got {blend}")
-    scenario = _scenario_from_result(result, source)
+    scenario = scenario_from_result(result, source)
     job, plan = blend_job(result, scenario.problem.keyframes, blend, name=name, dim=scenario.model.dim,
                           obstacles=capabilities(scenario.model).obstacles, fps=args.fps,
                           start_frame=args.start_frame)

@@ -20,7 +20,7 @@ from matplotlib.patches import Patch
 from matplotlib.ticker import MaxNLocator
 
 from ..keyframes import MARK_KINDS
-from ._motion import motion
+from ..solution import SolvedMotion
 from .draw import (
     STATE_COLOR,
     TARGET_COLOR,
@@ -64,12 +64,11 @@ def plot_storyboard(problem, result, path=None, *, reference=None, faces=None, o
     edges : (n_edges, 2) links of a line-linked model (a chain), drawn as lines at each panel's step.
     Given ``path`` the picture is written (atomically). Returns the figure.
     """
-    run = motion(result, dt=problem.dt)
-    traj = run.trajectory()
-    controlled = run.u is not None and bool(np.any(run.u != 0))
+    traj = result.trajectory()
+    controlled = isinstance(result, SolvedMotion) and bool(np.any(result.u != 0))
     if reference is None and controlled:
         reference = problem.simulate()
-    ref = None if reference is None else motion(reference, dt=problem.dt).trajectory()
+    ref = None if reference is None else reference.trajectory()
     kfs = tuple(problem.keyframes)
     errors = problem.keyframe_errors(trajectory=traj)
     ref_errors = None if ref is None else problem.keyframe_errors(trajectory=ref)
