@@ -44,13 +44,8 @@ from .adjoint import adjoint_gradient  # noqa: E402
 from .coarse_to_fine import CoarseToFine, solve_coarse_to_fine, transfer_controls  # noqa: E402
 from .controls import ControlMap, PerParticleForces, SharedForce, SplineForces, SubsetForces  # noqa: E402
 from .errors import CodegenWarning, CompileError, DivergenceError, SizeWarning, StabilityWarning  # noqa: E402
-from .export import (  # noqa: E402
-    Result,
-    export_result,  # noqa: E402
-    load_result,
-    save_result,
-)
-from .keyframes import CenterOfMassKeyframe, Keyframe, StateKeyframe  # noqa: E402
+from .export import Result, export_result, load_result, save_result  # noqa: E402
+from .keyframes import CenterOfMassKeyframe, Keyframe, Measure, StateKeyframe, TargetMark  # noqa: E402
 from .problem import KeyframeProblem, ProblemFunctions  # noqa: E402
 from .scaling import CONTROL_SCALES, ScaledControls  # noqa: E402
 from .scenario import Scenario, load_scenario, register_model, register_solver  # noqa: E402
@@ -74,7 +69,8 @@ __all__ = [
     "Iterate",
     "Keyframe",
     "KeyframeProblem",
-    "Motion",  # (s5-contract)
+    "Measure",
+    "Motion",
     "PerParticleForces",
     "ProblemFunctions",
     "Result",
@@ -89,6 +85,7 @@ __all__ = [
     "StateKeyframe",
     "Status",
     "SubsetForces",
+    "TargetMark",
     "Trajectory",
     "adjoint_gradient",
     "codegen",
@@ -97,8 +94,8 @@ __all__ = [
     "load_result",
     "load_scenario",
     "plotting",
-    "register_model",  # (s5-contract)
-    "register_solver",  # (s5-contract)
+    "register_model",
+    "register_solver",
     "save_result",
     "scenario",
     "solve",
