@@ -11,7 +11,8 @@ choices. Two transcriptions are available:
   IPOPT gets φ and its gradient dφ/du (the adjoint sweep, :func:`ocp.adjoint.reverse_sweep`,
   which CasADi's reverse mode of the rollout calls); the Hessian is approximated by
   limited-memory BFGS by default, because the exact Hessian of a long rollout is
-  dense in u and expensive.
+  dense in u and expensive — except for a small problem with a force limit, which
+  gets the exact Hessian (:meth:`Ipopt.hessian_for`).
 * ``"multiple_shooting"`` (:mod:`ocp.transcription.multiple_shooting`): the states
   q_1 … q_N are decision variables too and the dynamics q_{n+1} = f(q_n, C_n u) become
   equality constraints; the Hessian of the Lagrangian is CasADi's exact one
@@ -21,7 +22,19 @@ Both return the same :class:`ocp.Solution`: its ``history`` holds φ(u_k) of the
 rollout for every iterate u_k, so the transcriptions compare like for like.
 
 The force limit ``problem.force_limit`` = F_max becomes one smooth constraint
-‖f‖² <= F_max² per distinct force vector f (``ControlMap.force_vectors``).
+‖f / F_max‖² <= 1 per distinct force vector f (``ControlMap.force_vectors``).
+
+Why a force limit changes the default Hessian of single shooting: the Hessian of the
+Lagrangian is then ∇²φ + Σ_j (2 λ_j / F_max²) C_jᵀ C_j, and the multipliers λ_j change
+from one iteration to the next while IPOPT sorts out which forces are at the limit.
+Limited-memory BFGS learns that matrix from its last few steps, taken under other
+multipliers; where many forces sit at or just below the limit (a spline force held at
+F_max along an arc touches it at a few steps and stays within 1e-4 of it at the
+others), it never learns it well enough: IPOPT's dual infeasibility stalls near 1e-6,
+the run ends "acceptable" after 150–330 iterations or, depending on rounding (that is,
+on the processor), in a failed restoration phase. Newton's method with the exact
+Hessian, cheap while the controls are few, converges in under 20 iterations from any
+start. See :data:`EXACT_HESSIAN_MAX_CONTROLS`.
 """
 
 from __future__ import annotations
@@ -45,9 +58,15 @@ from .tracking import Tracker
 
 __all__ = ["Ipopt"]
 
-# An iterate meets the force limit if max ‖f‖² <= F_max² (1 + FORCE_LIMIT_RTOL): IPOPT's
+# An iterate meets the force limit if max ‖f / F_max‖² <= 1 + FORCE_LIMIT_RTOL: IPOPT's
 # iterates may exceed its constraints by its own tolerances.
 FORCE_LIMIT_RTOL = 1e-6
+
+#: Single shooting with a force limit uses the exact Hessian by default (``hessian=None``)
+#: up to this many controls (module docstring): the Hessian of φ(u) is dense, n_controls²
+#: entries and about n_controls directional second derivatives of the rollout per iteration,
+#: so beyond this the limited-memory approximation stays the default.
+EXACT_HESSIAN_MAX_CONTROLS = 200
 
 # The tracker's time limit: time_limit × TIME_LIMIT_FACTOR + TIME_LIMIT_SLACK [s]. It is only a
 # backstop: IPOPT's own max_wall_time (set to time_limit) must act first, so that IPOPT ends
@@ -86,7 +105,7 @@ class _IterationCallback(ca.Callback):
         ca.Callback.__init__(self)
         self.tracker, self.nlp, self.n_p = tracker, nlp, n_p
         self.rollout_objective = rollout_objective
-        self.limit2 = None if force_limit is None else force_limit**2
+        self.limited = force_limit is not None   # the force rows of g are ‖f / F_max‖² <= 1
         self.stop = None
         self.construct("ipopt_progress", {})
 
@@ -120,9 +139,9 @@ class _IterationCallback(ca.Callback):
         t = self.tracker
         f = t.objective(u) if self.rollout_objective else float(arg[1])
         feasible = True
-        if self.limit2 is not None:
+        if self.limited:
             g = np.asarray(arg[2]).ravel()[self.nlp.force_rows]
-            feasible = g.size == 0 or float(np.max(g)) <= self.limit2 * (1 + FORCE_LIMIT_RTOL)
+            feasible = g.size == 0 or float(np.max(g)) <= 1 + FORCE_LIMIT_RTOL
         if feasible and np.isfinite(f) and f < t.best_objective:
             t.best_objective, t.best_u = f, u
         with stopping_status() as stop:
@@ -145,8 +164,10 @@ class Ipopt(AbstractSolver):
     transcription : "single_shooting" (default; decision variables u) or
         "multiple_shooting" (u and the states q_1 … q_N, dynamics as equality
         constraints; :mod:`ocp.transcription.multiple_shooting`).
-    hessian : None (default: "limited-memory" for single shooting, "exact" for
-        multiple shooting), "limited-memory" or "exact".
+    hessian : None (default: "exact" for multiple shooting; for single shooting
+        "limited-memory", or "exact" when the problem has a force limit and at most
+        :data:`EXACT_HESSIAN_MAX_CONTROLS` controls, see :meth:`hessian_for`),
+        "limited-memory" or "exact".
     history_length : pairs kept by the limited-memory Hessian (IPOPT's
         ``limited_memory_max_history``). ``history=`` is its deprecated name.
     time_limit : seconds, or None (IPOPT's ``max_wall_time``).
@@ -166,7 +187,7 @@ class Ipopt(AbstractSolver):
     ``Solution.stats`` adds IPOPT's own keys (the table in :class:`ocp.Solution`).
 
     Constraints: box bounds ``problem.u_bounds`` become IPOPT's variable bounds;
-    ``problem.force_limit`` F_max becomes ‖f‖² <= F_max² for every distinct
+    ``problem.force_limit`` F_max becomes ‖f / F_max‖² <= 1 for every distinct
     force vector f (per particle and step).
     """
 
@@ -207,16 +228,27 @@ class Ipopt(AbstractSolver):
 
     @property
     def hessian_approximation(self) -> str:
-        """The Hessian actually used: ``hessian``, or the transcription's default."""
+        """The Hessian used on a problem without a force limit: ``hessian``, or the transcription's default."""
         if self.hessian is not None:
             return self.hessian
         return "limited-memory" if self.transcription == "single_shooting" else "exact"
 
-    def nlp_options(self) -> dict:
+    def hessian_for(self, problem) -> str:
+        """The Hessian used on ``problem``: ``hessian`` if given, else the transcription's default,
+        which for single shooting is "exact" on a problem with a force limit and at most
+        :data:`EXACT_HESSIAN_MAX_CONTROLS` controls (the module docstring says why)."""
+        if (self.hessian is None and self.transcription == "single_shooting"
+                and problem.force_limit is not None and problem.n_controls <= EXACT_HESSIAN_MAX_CONTROLS):
+            return "exact"
+        return self.hessian_approximation
+
+    def nlp_options(self, hessian: str | None = None) -> dict:
+        """The options given to ``casadi.nlpsol``; ``hessian`` (from :meth:`hessian_for`) defaults
+        to :attr:`hessian_approximation`."""
         opts = {
             "ipopt.max_iter": self.max_iter,
             "ipopt.tol": self.tol,
-            "ipopt.hessian_approximation": self.hessian_approximation,
+            "ipopt.hessian_approximation": hessian or self.hessian_approximation,
             "ipopt.limited_memory_max_history": self.history_length,
             "ipopt.print_level": self.print_level,
             "ipopt.sb": "yes",
@@ -236,20 +268,21 @@ class Ipopt(AbstractSolver):
     def transcribe(self, problem, u0: np.ndarray) -> NLP:
         """The NLP of ``problem`` under this solver's transcription."""
         return transcribe(problem, self.transcription, u0,
-                          exact_hessian=self.hessian_approximation == "exact")
+                          exact_hessian=self.hessian_for(problem) == "exact")
 
     def run(self, problem, u0: np.ndarray) -> Solution:
         tracker = Tracker(problem, None, self.callback, self.verbose, self.name)
         t_setup = time.perf_counter()
+        hessian = self.hessian_for(problem)
         nlp = self.transcribe(problem, u0)
         on_iteration = _IterationCallback(tracker, nlp, problem.layout.size,
                                           rollout_objective=nlp.name != "single_shooting",
                                           force_limit=problem.force_limit)
-        opts = self.nlp_options()
+        opts = self.nlp_options(hessian)
         opts["iteration_callback"] = on_iteration
         if self.time_limit is not None:
             tracker.time_limit = self.time_limit * TIME_LIMIT_FACTOR + TIME_LIMIT_SLACK
-        if self.hessian_approximation == "exact":
+        if hessian == "exact":
             check_build_cost(problem)
         solver, stop = build_interruptibly(lambda: ca.nlpsol(f"keyframe_ipopt_{nlp.name}", "ipopt", nlp.nlp, opts),
                               self.time_limit)
@@ -257,7 +290,7 @@ class Ipopt(AbstractSolver):
         if stop is not None:
             hint = ("; the exact Hessian of multiple shooting is costly for this problem: try "
                     "hessian='limited-memory' or transcription='single_shooting'"
-                    if self.hessian_approximation == "exact" else "")
+                    if hessian == "exact" else "")
             message = f"stopped after {t_setup:.1f} s while IPOPT built the NLP, before any iteration{hint}"
             return tracker.solution(stop, 0, u0, {"message": message, "time_setup": t_setup,
                                                   "transcription": nlp.name, "iter_count": 0})
@@ -271,7 +304,7 @@ class Ipopt(AbstractSolver):
         fallback = Status.CONVERGED if ipopt_stats.get("success") else Status.FAILED
         status = on_iteration.stop or _STATUS.get(ret, fallback)
         _keep_final_point(tracker, problem, u_final, status)
-        stats = self._collect_stats(ipopt_stats, nlp, res, error, t_setup)
+        stats = self._collect_stats(ipopt_stats, nlp, res, error, t_setup, hessian)
         stats["iter_count"] = iterations = iteration_count(ipopt_stats, len(tracker.history))
         return tracker.solution(status, iterations, u_final, stats)
 
@@ -297,7 +330,8 @@ class Ipopt(AbstractSolver):
                 error = str(exc).strip()
         return res, error
 
-    def _collect_stats(self, ipopt_stats: dict, nlp: NLP, res, error: str | None, t_setup: float) -> dict:
+    def _collect_stats(self, ipopt_stats: dict, nlp: NLP, res, error: str | None, t_setup: float,
+                       hessian: str) -> dict:
         """``Solution.stats`` from IPOPT's statistics and the final point ``res`` (None if it stopped)."""
         ret = ipopt_stats.get("return_status", "")
         t_eval = sum(v for k, v in ipopt_stats.items() if k.startswith("t_wall_nlp_") and isinstance(v, float))
@@ -306,7 +340,7 @@ class Ipopt(AbstractSolver):
         stats = {"return_status": ret, "message": message, "iter_count": ipopt_stats.get("iter_count", 0),
                  "time_evaluation": t_eval, "n_evaluations": n_eval,
                  "t_wall_total": ipopt_stats.get("t_wall_total"), "transcription": nlp.name,
-                 "hessian": self.hessian_approximation, "n_variables": nlp.n_w, "n_constraints": nlp.n_g,
+                 "hessian": hessian, "n_variables": nlp.n_w, "n_constraints": nlp.n_g,
                  "time_setup": t_setup}
         if res is not None and nlp.n_g:
             g = np.asarray(res["g"]).ravel()

@@ -4,8 +4,15 @@
 
 The controls u are always the first ``n_u`` entries of w; box bounds on u
 (``problem.u_bounds``) become bounds on those entries, and the force limit
-``problem.force_limit`` = F_max becomes one smooth constraint ‖f‖² <= F_max²
+``problem.force_limit`` = F_max becomes one smooth constraint ‖f / F_max‖² <= 1
 per distinct force vector f (``ControlMap.force_vectors``).
+
+The force limit is written dimensionless, ‖f / F_max‖² <= 1 rather than
+‖f‖² <= F_max²: IPOPT's tolerances, its slack push and its filter are absolute,
+so constraint values of order F_max² (hundreds of N² for forces of tens of N)
+would weigh those constraints by the units of force. Written this way the
+constraint values, their Jacobian rows and their multipliers are O(1) whatever
+the units, and the same problem in kN or N is the same NLP.
 """
 
 from __future__ import annotations
@@ -29,7 +36,7 @@ class NLP:
     lbx, ubx : (n_w,) bounds on w (±inf where unbounded).
     lbg, ubg : (n_g,) bounds on g.
     n_u : the controls u are ``w[:n_u]`` (C-order ravel of ``problem.u_shape``).
-    force_rows : slice of g holding the force-limit constraints ‖f‖² (empty if none).
+    force_rows : slice of g holding the force-limit constraints ‖f / F_max‖² (empty if none).
     name : the transcription, "single_shooting" or "multiple_shooting".
     """
 
@@ -60,14 +67,15 @@ def control_bounds(problem) -> tuple[np.ndarray, np.ndarray]:
 
 
 def force_limit_constraints(problem, u) -> tuple[ca.MX, np.ndarray, np.ndarray]:
-    """(g, lbg, ubg) of the force limit: g = ‖f‖² (M,) for each distinct force f = (C_n u)_i.
+    """(g, lbg, ubg) of the force limit: g = ‖f / F_max‖² <= 1 (M,) for each distinct force f = (C_n u)_i.
 
-    Empty when ``problem.force_limit`` is None. u is the flat MX control vector.
+    Dimensionless (module docstring). Empty when ``problem.force_limit`` is None.
+    u is the flat MX control vector.
     """
     if problem.force_limit is None:
         return ca.MX(0, 1), np.zeros(0), np.zeros(0)
     model = problem.model
     V = problem.controls.force_vectors(u, problem.n_steps, model.n_particles, model.dim)
-    g = ca.sum1(V**2).T
+    g = ca.sum1((V / problem.force_limit) ** 2).T
     M = g.numel()
-    return g, np.full(M, -np.inf), np.full(M, problem.force_limit**2)
+    return g, np.full(M, -np.inf), np.ones(M)
