@@ -181,3 +181,66 @@ def test_force_limit_validation_and_replace():
     problem = free_problem(None, force_limit=2.0)
     assert problem.replace(alpha=0.1).force_limit == 2.0
     assert problem.replace(force_limit=None).force_limit is None
+
+
+def spline_limit_kkt(problem, u, F_max):
+    """(KKT residual / max|dφ/du at 0|, smallest λ, number active, largest inactive ‖f‖/F_max) of the
+    force limit ‖f_j‖² <= F_max², f_j = C_j u, for any control map; λ by least squares on the active set."""
+    u = problem.flat_u(u)
+    C = problem.controls.matrix(N, 3, DIM).toarray()
+    f = (C @ u).reshape(-1, DIM)
+    norm = np.linalg.norm(f, axis=1)
+    active = norm >= F_max * (1 - 1e-7)
+    g = problem.gradient(u)
+    J = np.stack([2 * C[j * DIM:(j + 1) * DIM].T @ f[j] for j in np.flatnonzero(active)], axis=1)
+    lam = np.linalg.lstsq(J, -g, rcond=None)[0]
+    scale = np.max(np.abs(problem.gradient(np.zeros(problem.n_controls))))
+    return np.max(np.abs(g + J @ lam)) / scale, lam.min(), active.sum(), norm[~active].max() / F_max
+
+
+def test_force_limited_spline_converges_from_perturbed_starts_and_options():
+    """The spline's force limit holds particle 1 at F_max along the whole horizon: it touches the
+    limit at 5 steps and stays within 1e-4 of it at the 7 others. With the limited-memory Hessian
+    IPOPT never converged there (every run ended "acceptable" after 150–330 iterations, or in
+    Restoration_Failed / Infeasible_Problem_Detected, depending on the start, the linear solver and
+    the processor's rounding). Single shooting on a small force-limited problem now takes the exact
+    Hessian and converges the same way from every one of these starts."""
+    unbounded = free_problem(MAPS["spline"])
+    F_max = 0.5 * np.max(np.linalg.norm(unbounded.controls.apply(quadratic_optimum(unbounded), N, 3, DIM), axis=-1))
+    problem = free_problem(MAPS["spline"], force_limit=F_max)
+    ms = ocp.solve(problem, IPOPT_MS)
+    assert ms.stats["return_status"] == "Solve_Succeeded"
+    rng = np.random.default_rng(0)
+    starts = [(np.zeros(problem.n_controls), {})]
+    starts += [(s * F_max * rng.standard_normal(problem.n_controls), {}) for s in (1e-8, 1e-6, 1e-6, 1e-4)]
+    starts += [(np.zeros(problem.n_controls), opt) for opt in ({"mu_strategy": "monotone"}, {"linear_solver": "spral"},
+                                                                {"slack_bound_push": 1e-3})]
+    for u0, options in starts:
+        sol = ocp.solve(problem, ocp.Ipopt(tol=1e-11, codegen=False, options=options), u0=u0)
+        where = (options, float(np.abs(u0).max()))
+        assert sol.stats["hessian"] == "exact", where
+        assert sol.stats["return_status"] == "Solve_Succeeded" and sol.success, (where, sol.summary())
+        assert sol.iterations <= 40, (where, sol.iterations)                     # 18 here; 150–330 before
+        assert sol.objective == pytest.approx(ms.objective, rel=1e-10), where
+        residual, lam_min, n_active, inactive = spline_limit_kkt(problem, sol.u, F_max)
+        assert residual <= 1e-8 and lam_min > 0 and n_active >= 3 and inactive < 1, (where, residual, lam_min)
+        assert sol.stats["constraint_violation"] <= 1e-8                         # of ‖f / F_max‖² <= 1
+    # the same problem perturbed by 1e-9 in x0 (a different rounding history) converges as well
+    moved = problem.replace(x0=problem.x0 + 1e-9 * rng.standard_normal(problem.x0.shape))
+    a, b = ocp.solve(moved, IPOPT), ocp.solve(moved, IPOPT_MS)
+    assert a.stats["return_status"] == "Solve_Succeeded" and a.iterations <= 40
+    assert a.objective == pytest.approx(b.objective, rel=1e-10)
+
+
+def test_single_shooting_takes_the_exact_hessian_only_for_small_force_limited_problems():
+    ipopt = ocp.Ipopt()
+    assert ipopt.hessian_approximation == "limited-memory"
+    small = free_problem(MAPS["spline"], force_limit=1.0)
+    assert small.n_controls <= ocp.solvers.ipopt.EXACT_HESSIAN_MAX_CONTROLS
+    assert ipopt.hessian_for(small) == "exact"
+    assert ipopt.hessian_for(small.replace(force_limit=None)) == "limited-memory"
+    big = helpers.free_particles(DIM, n_steps=40, force_limit=1.0)                # 240 controls
+    assert big.n_controls > ocp.solvers.ipopt.EXACT_HESSIAN_MAX_CONTROLS
+    assert ipopt.hessian_for(big) == "limited-memory"
+    assert ocp.Ipopt(hessian="limited-memory").hessian_for(small) == "limited-memory"  # a given choice stands
+    assert ocp.Ipopt(transcription="multiple_shooting").hessian_for(big) == "exact"
