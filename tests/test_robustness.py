@@ -17,6 +17,7 @@ import threading
 import warnings
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pytest
 from helpers import keyframe_table, scenario_text
@@ -408,26 +409,55 @@ def test_generated_code_too_large_to_compile_falls_back_and_large_code_warns(mon
 # ---------------------------------------------------------------------------- IPOPT's set-up
 
 
-def test_the_multiple_shooting_build_honours_the_time_limit():
-    sol = ocp.solve(_slow_build_problem(), ocp.Ipopt(transcription="multiple_shooting", codegen=False,
-                                                     time_limit=0.2))
+def _held_build(monkeypatch, on_start=None, hold=True):
+    """Watch IPOPT's NLP build (``casadi.nlpsol``, run by ``build_interruptibly`` in its worker
+    thread): (started, release) events. ``on_start`` runs first, inside the guarded build. With
+    ``hold`` the build does not end until ``release`` is set (then it returns None, never a
+    solver): a stand-in for the exact-Hessian build of minutes, whatever the machine's speed
+    or load. Without it the real build follows."""
+    release = threading.Event()
+    started = threading.Event()
+    real = ca.nlpsol
+
+    def held(*args, **kwargs):
+        started.set()
+        if on_start is not None:
+            on_start()
+        if not hold:
+            return real(*args, **kwargs)
+        release.wait(600)  # a hang guard only: the test sets it as soon as the solve returns
+        return None
+
+    monkeypatch.setattr(ca, "nlpsol", held)
+    return started, release
+
+
+def test_the_multiple_shooting_build_honours_the_time_limit(monkeypatch):
+    started, release = _held_build(monkeypatch)
+    try:
+        sol = ocp.solve(_slow_build_problem(20), ocp.Ipopt(transcription="multiple_shooting", codegen=False,
+                                                           time_limit=0.2))
+    finally:
+        release.set()
+    assert started.is_set()  # the build had begun: the limit stopped it, not anything before it
     assert sol.status is ocp.Status.TIME_LIMIT and sol.iterations == 0
     assert "while IPOPT built the NLP" in sol.stats["message"] and "limited-memory" in sol.stats["message"]
     assert np.all(sol.u == 0)  # the warm start, nothing lost and nothing invented
 
 
-def test_the_multiple_shooting_build_honours_ctrl_c():
+def test_the_multiple_shooting_build_honours_ctrl_c(monkeypatch):
     if threading.current_thread() is not threading.main_thread():
         raise AssertionError("this test needs the main thread to receive SIGINT")
-    timer = threading.Timer(0.3, lambda: os.kill(os.getpid(), signal.SIGINT))
-    timer.start()
-    try:
-        # 160 steps: the build takes ~0.9 s on an idle machine, well past the 0.3 s SIGINT
-        # (at 80 steps it took 0.5 s and, on a fast run, IPOPT had started iterating)
-        sol = ocp.solve(_slow_build_problem(160), ocp.Ipopt(transcription="multiple_shooting", codegen=False))
-    finally:
-        timer.cancel()
+    # Ctrl-C arrives from inside the build (the guarded phase), never on a timer racing the work:
+    # the process sends SIGINT to itself once the real build has begun, and the build goes on
+    # (in the worker thread, CasADi releasing the GIL) while the main thread takes the signal
+    before = signal.getsignal(signal.SIGINT)
+    started, _ = _held_build(monkeypatch, on_start=lambda: os.kill(os.getpid(), signal.SIGINT), hold=False)
+    sol = ocp.solve(_slow_build_problem(80), ocp.Ipopt(transcription="multiple_shooting", codegen=False))
+    assert started.is_set()
     assert sol.status is ocp.Status.INTERRUPTED and sol.iterations == 0
+    assert "while IPOPT built the NLP" in sol.stats["message"]
+    assert signal.getsignal(signal.SIGINT) is before  # the build's handler was put back
 
 
 def test_a_failed_ipopt_setup_counts_zero_iterations():
