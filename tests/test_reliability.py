@@ -74,11 +74,21 @@ def test_iteration_limit_returns_the_best_iterate(solver):
                                     ocp.Ipopt(codegen=False, time_limit=1.0, max_iter=100000, tol=1e-30)],
                          ids=["lbfgs", "ipopt"])
 def test_time_limit_stops_with_the_best_iterate(solver):
+    # no bound on the wall time (a loaded machine stretches it): the properties are that the
+    # solver's own limit stopped it, that it did not iterate on past the limit, and that the
+    # best iterate came back
     problem = slow_problem()
-    sol = ocp.solve(problem, solver)
+    seen = []
+    sol = ocp.solve(problem, dataclasses.replace(solver, callback=seen.append))
     assert sol.status is ocp.Status.TIME_LIMIT
-    assert sol.wall_time < 10.0
-    assert sol.objective < 0.5 * problem.objective(None)
+    if isinstance(solver, ocp.LBFGS):
+        # the tracker checks its clock after each iterate: only the last one may be past the limit
+        assert sum(it.time > solver.time_limit for it in seen) <= 1
+    elif sol.iterations > 0:
+        # IPOPT's own max_wall_time stopped it (once per iteration), not the tracker's backstop
+        assert sol.stats["return_status"] == "Maximum_WallTime_Exceeded", sol.stats["message"]
+    assert sol.objective == pytest.approx(min(it.objective for it in seen), rel=1e-12)
+    assert sol.objective <= problem.objective(None)
 
 
 def test_ipopt_failure_is_a_status_not_an_exception():
@@ -146,15 +156,25 @@ def test_ctrl_c_returns_the_best_iterate_with_status_interrupted(solver):
     import signal
     import threading
 
+    if threading.current_thread() is not threading.main_thread():
+        raise AssertionError("this test needs the main thread to receive SIGINT")
     problem = slow_problem()
-    timer = threading.Timer(1.5, lambda: os.kill(os.getpid(), signal.SIGINT))
-    timer.start()
-    try:
-        sol = ocp.solve(problem, solver)
-    finally:
-        timer.cancel()
+    half = 0.5 * problem.objective(None)
+    sent = []
+
+    def ctrl_c_once_halved(it):
+        # Ctrl-C at a known point, from inside the solve: the iterate that first halves φ,
+        # not after a delay that races the work (a loaded machine may not get there in time)
+        if not sent and it.objective < half:
+            sent.append(it.iteration)
+            os.kill(os.getpid(), signal.SIGINT)
+
+    # φ halves within a few iterations (3 for L-BFGS, 1 for IPOPT); max_iter only ends a failure
+    sol = ocp.solve(problem, dataclasses.replace(solver, callback=ctrl_c_once_halved, max_iter=200))
+    assert sent, "φ never halved"
     assert sol.status is ocp.Status.INTERRUPTED
-    assert np.all(np.isfinite(sol.u)) and sol.objective < 0.5 * problem.objective(None)
+    assert sol.iterations <= sent[0] + 1  # it stopped at the interrupt, not at some later point
+    assert np.all(np.isfinite(sol.u)) and sol.objective < half
 
 
 def test_ipopt_restoration_failure_keeps_the_warm_start():
