@@ -246,7 +246,7 @@ def test_ctrl_c_saves_the_best_iterate(tmp_path, solver):
     reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
     reader.start()
     result_path = tmp_path / "result.npz"
-    deadline = time.monotonic() + 90
+    deadline = time.monotonic() + 600  # a hang guard: the signal waits for the markers below, not the clock
     periodic = None
     try:
         while time.monotonic() < deadline and proc.poll() is None:
@@ -257,6 +257,8 @@ def test_ctrl_c_saves_the_best_iterate(tmp_path, solver):
             time.sleep(0.05)
         assert proc.poll() is None, "the solve ended before it could be interrupted"
         assert periodic is not None, "no periodic save appeared:\n" + "".join(lines)
+        # the solve is under way (5 iterations printed, a periodic save written) and cannot end
+        # by itself (max_iter 10⁶, tolerances 0): the signal lands inside the guarded solve
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=60)
     finally:
@@ -337,17 +339,35 @@ def test_a_local_models_py_is_one_line_with_the_fix(tmp_path):
     assert len(lines) == 1 and "shadows it" in lines[0] and str(tmp_path / "models.py") in lines[0], proc.stderr
 
 
+#: ``python -m ocp`` with the pictures held open: ``plotting.save_pictures`` says that it has begun
+#: (inside the CLI's Ctrl-C guard) and waits for the Ctrl-C, so that the second signal cannot arrive
+#: after the pictures are done, however fast the machine or however slow the test's process.
+HELD_PICTURES = """
+import runpy, sys, time
+import ocp.plotting
+
+def held_pictures(*args, **kwargs):
+    print("test: pictures begun", file=sys.stderr, flush=True)
+    time.sleep(600)  # a hang guard: Ctrl-C ends it
+    return {}
+
+ocp.plotting.save_pictures = held_pictures
+sys.argv = ["python -m ocp", *sys.argv[1:]]
+runpy.run_module("ocp", run_name="__main__")
+"""
+
+
 def test_ctrl_c_twice_says_so_saves_and_skips_the_pictures(tmp_path):
     scenario = tmp_path / "long.toml"
     scenario.write_text(LONG)
-    proc = subprocess.Popen([sys.executable, "-m", "ocp", "run", str(scenario), "--out", str(tmp_path)],
+    proc = subprocess.Popen([sys.executable, "-c", HELD_PICTURES, "run", str(scenario), "--out", str(tmp_path)],
                             cwd=tmp_path, env=_env(OCP_SMOKE="0"), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
     reader.start()
 
-    def wait_for(text, seconds=90):
+    def wait_for(text, seconds=600):  # a hang guard: each signal waits for its marker
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline and proc.poll() is None:
             if any(text in line for line in lines):
@@ -360,6 +380,7 @@ def test_ctrl_c_twice_says_so_saves_and_skips_the_pictures(tmp_path):
         proc.send_signal(signal.SIGINT)
         assert wait_for("stopping after this iteration and saving"), "".join(lines)
         assert wait_for("writing pictures"), "".join(lines)
+        assert wait_for("test: pictures begun"), "".join(lines)  # inside the guard, held until the signal
         proc.send_signal(signal.SIGINT)
         out, rest = proc.communicate(timeout=60)
     finally:
