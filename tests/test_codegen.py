@@ -12,7 +12,6 @@ import shutil
 import subprocess
 import sys
 import textwrap
-import time
 import warnings
 from pathlib import Path
 
@@ -158,13 +157,28 @@ def test_cache_dir_argument_and_xdg(tmp_path, monkeypatch):
 
 
 _WORKER = textwrap.dedent("""
-    import sys, time
-    start = float(sys.argv[1])
+    import os, sys, time
+    from pathlib import Path
+    barrier = Path(sys.argv[1]) if sys.argv[1] else None
     import numpy as np, models, ocp
+    from ocp.codegen import cache
+    if barrier is not None:
+        # a barrier the test controls: each process, once inside the build (it has missed the
+        # cache and written the source), says so and waits until the other one is there too, so
+        # that both compile into the same entry at once whatever the machine's load
+        real = cache.run_compiler
+        def run_compiler_together(*args, **kwargs):
+            (barrier / f"ready-{os.getpid()}").touch()
+            deadline = time.monotonic() + 300  # a hang guard only
+            while len(list(barrier.glob("ready-*"))) < 2:
+                if time.monotonic() > deadline:
+                    sys.exit("the other process never reached the build")
+                time.sleep(0.01)
+            return real(*args, **kwargs)
+        cache.run_compiler = run_compiler_together
     model = models.Flock(7)
     x0, v0 = model.initial_state()
     problem = ocp.KeyframeProblem(model, x0, v0, 13, 0.05, [ocp.StateKeyframe(step=13, x=x0 + 1)])
-    time.sleep(max(0.0, start - time.time()))
     compiled = problem.compile()
     u = np.linspace(-1, 1, problem.n_controls)
     assert abs(compiled.objective(u) - problem.objective(u)) <= 1e-12 * abs(problem.objective(u))
@@ -172,28 +186,30 @@ _WORKER = textwrap.dedent("""
 """)
 
 
-def _spawn(start, cache):
+def _spawn(barrier, cache):
     env = dict(os.environ, **{codegen.CACHE_ENV: str(cache)})
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")])
-    return subprocess.Popen([sys.executable, "-c", _WORKER, repr(start)], env=env, cwd=REPO,
+    return subprocess.Popen([sys.executable, "-c", _WORKER, str(barrier or "")], env=env, cwd=REPO,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 @needs_cc
 def test_two_processes_compiling_at_once_both_succeed(tmp_path):
-    start = time.time() + 4.0  # both import first, then compile together
-    procs = [_spawn(start, tmp_path) for _ in range(2)]
-    outs = [p.communicate(timeout=120) for p in procs]
+    cache_dir, barrier = tmp_path / "cache", tmp_path / "barrier"
+    barrier.mkdir()
+    procs = [_spawn(barrier, cache_dir) for _ in range(2)]
+    outs = [p.communicate(timeout=300) for p in procs]
     for p, (_, err) in zip(procs, outs):
         assert p.returncode == 0, err
+    assert len(list(barrier.glob("ready-*"))) == 2  # both were inside the build at the same time
     lines = [out.split() for out, _ in outs]
     assert lines[0][1:] == lines[1][1:]  # same key, same objective
-    assert "False" in (lines[0][0], lines[1][0])  # at least one of them compiled
+    assert (lines[0][0], lines[1][0]) == ("False", "False")  # both compiled, into the one entry
     key = lines[0][1]
-    assert _cache.Entry(tmp_path, key).verified()
-    assert not list(tmp_path.glob(".*.tmp*"))  # no temporary file left behind
+    assert _cache.Entry(cache_dir, key).verified()
+    assert not list(cache_dir.glob(".*.tmp*"))  # no temporary file left behind
     # and a third process now finds it
-    out, err = _spawn(0.0, tmp_path).communicate(timeout=120)
+    out, err = _spawn(None, cache_dir).communicate(timeout=300)
     assert out.split()[0] == "True", err
 
 
