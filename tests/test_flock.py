@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import casadi as ca
 import numpy as np
 import pytest
@@ -94,16 +92,19 @@ def test_space_wander_lives_in_the_step():
 
 
 def test_hundred_agents_build_quickly_in_2d_and_3d():
+    # quick because the pair kernel is mapped, not expanded (measured ~0.03 s): the step is an MX
+    # graph whose size does not grow with the agents (an expanded kernel grows as n²), so its
+    # instruction count at 100 agents is that at 10 agents, whatever the machine's speed
     for dim in (2, 3):
-        t = time.perf_counter()
         flock = models.Flock(100, dim=dim)
         step = flock.step_function(0.1)
-        built = time.perf_counter() - t
+        small = models.Flock(10, dim=dim).step_function(0.1)
+        assert step.class_name() == "MXFunction"
+        assert step.n_instructions() == small.n_instructions()
         x0, v0 = flock.initial_state()
         q1 = np.asarray(step(models.pack_state(x0, v0), np.zeros(100 * dim))).ravel()
         assert q1.size == 2 * 100 * dim
         assert np.all(np.isfinite(q1))
-        assert built < 30  # generous: the pair kernel is mapped, not expanded (measured ~0.03 s)
 
 
 @pytest.mark.parametrize("dim", [2, 3])

@@ -256,11 +256,16 @@ def test_evaluation_limit():
 
 
 def test_time_limit_stops_with_the_best_iterate():
+    # no bound on the wall time (a loaded machine stretches it): the solver stops at its own clock's
+    # limit, does not iterate on past it, and returns the best iterate
     problem = slow_problem()
-    sol = ocp.solve(problem, dataclasses.replace(TWO_LOOP, time_limit=1.0, max_iter=100000, gtol=0, ftol=0))
+    seen = []
+    sol = ocp.solve(problem, dataclasses.replace(TWO_LOOP, time_limit=1.0, max_iter=100000, gtol=0, ftol=0,
+                                                 callback=seen.append))
     assert sol.status is ocp.Status.TIME_LIMIT
-    assert sol.wall_time < 10.0
-    assert sol.objective < 0.5 * problem.objective(None)
+    assert sum(it.time > 1.0 for it in seen) <= 1     # the clock is checked after each iterate
+    assert sol.objective == pytest.approx(min(it.objective for it in seen), rel=1e-12)
+    assert sol.objective <= problem.objective(None) and (sol.iterations == 0 or sol.objective < seen[0].objective)
     assert sol.stats["method"] == "two-loop" and "n_restarts" in sol.stats
 
 

@@ -89,6 +89,8 @@ def test_time_limit_stops_with_the_best_iterate(solver):
         assert sol.stats["return_status"] == "Maximum_WallTime_Exceeded", sol.stats["message"]
     assert sol.objective == pytest.approx(min(it.objective for it in seen), rel=1e-12)
     assert sol.objective <= problem.objective(None)
+    if isinstance(solver, ocp.LBFGS) and sol.iterations > 0:
+        assert sol.objective < seen[0].objective  # a descent method: every iteration lowers φ
 
 
 def test_ipopt_failure_is_a_status_not_an_exception():
