@@ -209,7 +209,12 @@ def test_ctrl_c_cancels_the_pending_tasks_and_keeps_finished_results(client, tmp
     finished = [r for r in records if r["status"] != "CANCELLED"]
     for r in finished:
         assert load_result(r["result"]).objective == r["objective"]
-    time.sleep(0.5)  # a cancelled task may still be finishing on a worker; its write is atomic
+    # a cancelled task may still be running on a worker (a thread cannot be stopped) and write its
+    # saves: wait until no worker executes anything, a state the cluster reports, not a delay
+    deadline = time.monotonic() + 600  # a hang guard only
+    while any(client.run(lambda dask_worker: len(dask_worker.state.executing)).values()):
+        assert time.monotonic() < deadline, "a cancelled task never ended on its worker"
+        time.sleep(0.05)
     records2, interrupted2 = run_tasks(client, tasks, out, quiet=True)
     assert not interrupted2 and all(r["status"] != "CANCELLED" for r in records2)
     assert {r["task"] for r in records2 if r.get("skipped")} >= {r["task"] for r in finished}
@@ -243,7 +248,7 @@ def test_cli_batch_on_a_separately_started_scheduler_and_worker(tmp_path):
     procs = [subprocess.Popen(_dask("scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
                                     "--scheduler-file", str(sched_file)), env=env, stdout=logs[0], stderr=logs[0])]
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 600  # a hang guard: the scheduler file is the marker
         while not sched_file.exists() and time.monotonic() < deadline:
             time.sleep(0.2)
         address = json.loads(sched_file.read_text())["address"]
@@ -251,8 +256,8 @@ def test_cli_batch_on_a_separately_started_scheduler_and_worker(tmp_path):
         procs.append(subprocess.Popen(_dask("worker", address, "--nthreads", "1", "--nworkers", "1",
                                             "--no-dashboard", "--host", "127.0.0.1"),
                                       env=env, stdout=logs[1], stderr=logs[1], cwd=tmp_path))
-        with Client(address, timeout="30s") as c:
-            c.wait_for_workers(1, timeout=60)
+        with Client(address, timeout="300s") as c:
+            c.wait_for_workers(1, timeout=600)
         out = tmp_path / "out"
         argv = ["batch", str(FLOCK), str(SHAPES), "--smoke", "--max-iter", str(MAX_ITER), "--no-pictures",
                 "--scheduler", address, "--out", str(out), "--quiet"]

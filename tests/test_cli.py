@@ -33,7 +33,7 @@ def _env(**extra):
     return env
 
 
-def keyframe(*args, cwd, timeout=120, check=True):
+def keyframe(*args, cwd, timeout=600, check=True):
     """Run ``python -m ocp ARGS`` and return the CompletedProcess."""
     proc = subprocess.run([sys.executable, "-m", "ocp", *map(str, args)], cwd=cwd, env=_env(),
                           capture_output=True, text=True, timeout=timeout)
@@ -85,7 +85,7 @@ def test_module_entry_point_help(tmp_path):
 @pytest.mark.skipif(shutil.which("keyframe") is None, reason="console script not installed (pip install -e .)")
 def test_console_script(tmp_path):
     proc = subprocess.run(["keyframe", "export", "--help"], cwd=tmp_path, env=_env(),
-                          capture_output=True, text=True, timeout=60)
+                          capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0 and "--format" in proc.stdout
 
 
@@ -260,11 +260,11 @@ def test_ctrl_c_saves_the_best_iterate(tmp_path, solver):
         # the solve is under way (5 iterations printed, a periodic save written) and cannot end
         # by itself (max_iter 10⁶, tolerances 0): the signal lands inside the guarded solve
         proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=60)
+        out, _ = proc.communicate(timeout=600)
     finally:
         if proc.poll() is None:
             proc.kill()
-    reader.join(timeout=5)
+    reader.join(timeout=600)  # returns at EOF; a hang guard only
     err = "".join(lines)
     assert periodic.status == "RUNNING" and not periodic.complete
     assert proc.returncode == 130, err
@@ -333,7 +333,7 @@ def test_wrong_kind_of_file_is_one_line_with_the_fix(tmp_path, args, needle):
 def test_a_local_models_py_is_one_line_with_the_fix(tmp_path):
     (tmp_path / "models.py").write_text("x = 1\n")
     proc = subprocess.run([sys.executable, "-m", "ocp", "run", str(SCENARIOS / "flock_path.toml")], cwd=tmp_path,
-                          env=_env(PYTHONPATH=str(ROOT)), capture_output=True, text=True, timeout=120)
+                          env=_env(PYTHONPATH=str(ROOT)), capture_output=True, text=True, timeout=600)
     assert proc.returncode == 1
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "shadows it" in lines[0] and str(tmp_path / "models.py") in lines[0], proc.stderr
@@ -382,11 +382,11 @@ def test_ctrl_c_twice_says_so_saves_and_skips_the_pictures(tmp_path):
         assert wait_for("writing pictures"), "".join(lines)
         assert wait_for("test: pictures begun"), "".join(lines)  # inside the guard, held until the signal
         proc.send_signal(signal.SIGINT)
-        out, rest = proc.communicate(timeout=60)
+        out, rest = proc.communicate(timeout=600)
     finally:
         if proc.poll() is None:
             proc.kill()
-    reader.join(timeout=5)
+    reader.join(timeout=600)  # returns at EOF; a hang guard only
     err = "".join(lines) + (rest or "")
     assert proc.returncode == 130, err
     assert "pictures skipped" in err and "Traceback" not in err
@@ -513,6 +513,6 @@ def test_blend_of_the_ring_holds_its_obstacles(tmp_path, ring_solved):
 def test_blend_without_blender_says_how_to_install_it(tmp_path, solved):
     proc = subprocess.run([sys.executable, "-m", "ocp", "blend", str(solved), "--blender", "no-such-blender"],
                           cwd=tmp_path, env=_env(BLENDER="", PATH="/nonexistent"), capture_output=True, text=True,
-                          timeout=120)
+                          timeout=600)
     assert proc.returncode == 1
     assert "apt-get install blender" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1

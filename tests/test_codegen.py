@@ -308,7 +308,7 @@ def test_solvers_give_the_same_result_with_codegen(solver):
 
 # ---------------------------------------------------------------------------- export
 def _run_example(folder: Path, *data) -> dict[str, float]:
-    run = subprocess.run(["./example", *map(str, data)], cwd=folder, capture_output=True, text=True, timeout=60)
+    run = subprocess.run(["./example", *map(str, data)], cwd=folder, capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr
     return {k.strip(): float(v) for k, v in (line.split("=") for line in run.stdout.splitlines())}
 

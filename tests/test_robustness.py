@@ -155,7 +155,7 @@ def test_a_scenario_path_that_is_a_fifo_or_a_folder_is_refused(tmp_path):
         sc.load_scenario(bad)
 
 
-def _cli(*args, cwd, timeout=300):
+def _cli(*args, cwd, timeout=600):
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
                OCP_SMOKE="1", MPLBACKEND="Agg")
     return subprocess.run([sys.executable, "-m", "ocp", *map(str, args)], cwd=cwd, env=env, capture_output=True,
@@ -170,8 +170,8 @@ def test_the_cli_refuses_fifos_and_unusable_output_folders_in_one_line_before_so
     cases = [("run", "pipe.toml"), ("simulate", "pipe.npz"), ("export", "pipe.npz", "--format", "pc2"),
              ("resume", "pipe.npz"), ("run", "s.toml", "--out", "file/sub"), ("run", "s.toml", "--out", "file")]
     for args in cases:
-        proc = _cli(*args, "--no-pictures" if args[0] == "run" else "--quiet", cwd=tmp_path, timeout=120) \
-            if args[0] in ("run", "resume") else _cli(*args, cwd=tmp_path, timeout=120)
+        proc = _cli(*args, "--no-pictures" if args[0] == "run" else "--quiet", cwd=tmp_path, timeout=600) \
+            if args[0] in ("run", "resume") else _cli(*args, cwd=tmp_path, timeout=600)
         assert proc.returncode == 1, (args, proc.stderr)
         lines = [line for line in proc.stderr.strip().splitlines() if line.startswith("keyframe:")]
         assert len(lines) == 1 and lines[0].startswith("keyframe: error:"), (args, proc.stderr)
