@@ -6,7 +6,7 @@ choices. Two transcriptions are available:
 * ``"single_shooting"`` (default): the states are eliminated by the rollout and
   the decision variables are the controls u alone,
 
-      minimise_u φ(u; p)   subject to   u_lo <= u <= u_hi  [, ‖(C_n u)_i‖² <= F_max²]
+      minimise_u φ(u; p)   subject to   u_lo <= u <= u_hi  [, ‖(C_n u)_i / F_max‖² <= 1]
 
   IPOPT gets φ and its gradient dφ/du (the adjoint sweep, :func:`ocp.adjoint.reverse_sweep`,
   which CasADi's reverse mode of the rollout calls); the Hessian is approximated by

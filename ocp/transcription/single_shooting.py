@@ -1,6 +1,6 @@
 """The single-shooting transcription: the states are eliminated by the rollout.
 
-    minimise_u φ(u; p)   subject to   u_lo <= u <= u_hi  [, ‖(C_n u)_i‖² <= F_max²]
+    minimise_u φ(u; p)   subject to   u_lo <= u <= u_hi  [, ‖(C_n u)_i / F_max‖² <= 1]
 
 w = u. φ is the problem's objective Function called on symbols: the compiled
 one when the problem is compiled (first derivatives only, through the
