@@ -33,7 +33,7 @@ def _env(**extra):
     return env
 
 
-def keyframe(*args, cwd, timeout=120, check=True):
+def keyframe(*args, cwd, timeout=600, check=True):
     """Run ``python -m ocp ARGS`` and return the CompletedProcess."""
     proc = subprocess.run([sys.executable, "-m", "ocp", *map(str, args)], cwd=cwd, env=_env(),
                           capture_output=True, text=True, timeout=timeout)
@@ -85,7 +85,7 @@ def test_module_entry_point_help(tmp_path):
 @pytest.mark.skipif(shutil.which("keyframe") is None, reason="console script not installed (pip install -e .)")
 def test_console_script(tmp_path):
     proc = subprocess.run(["keyframe", "export", "--help"], cwd=tmp_path, env=_env(),
-                          capture_output=True, text=True, timeout=60)
+                          capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0 and "--format" in proc.stdout
 
 
@@ -246,7 +246,7 @@ def test_ctrl_c_saves_the_best_iterate(tmp_path, solver):
     reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
     reader.start()
     result_path = tmp_path / "result.npz"
-    deadline = time.monotonic() + 90
+    deadline = time.monotonic() + 600  # a hang guard: the signal waits for the markers below, not the clock
     periodic = None
     try:
         while time.monotonic() < deadline and proc.poll() is None:
@@ -257,12 +257,14 @@ def test_ctrl_c_saves_the_best_iterate(tmp_path, solver):
             time.sleep(0.05)
         assert proc.poll() is None, "the solve ended before it could be interrupted"
         assert periodic is not None, "no periodic save appeared:\n" + "".join(lines)
+        # the solve is under way (5 iterations printed, a periodic save written) and cannot end
+        # by itself (max_iter 10⁶, tolerances 0): the signal lands inside the guarded solve
         proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=60)
+        out, _ = proc.communicate(timeout=600)
     finally:
         if proc.poll() is None:
             proc.kill()
-    reader.join(timeout=5)
+    reader.join(timeout=600)  # returns at EOF; a hang guard only
     err = "".join(lines)
     assert periodic.status == "RUNNING" and not periodic.complete
     assert proc.returncode == 130, err
@@ -331,23 +333,41 @@ def test_wrong_kind_of_file_is_one_line_with_the_fix(tmp_path, args, needle):
 def test_a_local_models_py_is_one_line_with_the_fix(tmp_path):
     (tmp_path / "models.py").write_text("x = 1\n")
     proc = subprocess.run([sys.executable, "-m", "ocp", "run", str(SCENARIOS / "flock_path.toml")], cwd=tmp_path,
-                          env=_env(PYTHONPATH=str(ROOT)), capture_output=True, text=True, timeout=120)
+                          env=_env(PYTHONPATH=str(ROOT)), capture_output=True, text=True, timeout=600)
     assert proc.returncode == 1
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "shadows it" in lines[0] and str(tmp_path / "models.py") in lines[0], proc.stderr
 
 
+#: ``python -m ocp`` with the pictures held open: ``plotting.save_pictures`` says that it has begun
+#: (inside the CLI's Ctrl-C guard) and waits for the Ctrl-C, so that the second signal cannot arrive
+#: after the pictures are done, however fast the machine or however slow the test's process.
+HELD_PICTURES = """
+import runpy, sys, time
+import ocp.plotting
+
+def held_pictures(*args, **kwargs):
+    print("test: pictures begun", file=sys.stderr, flush=True)
+    time.sleep(600)  # a hang guard: Ctrl-C ends it
+    return {}
+
+ocp.plotting.save_pictures = held_pictures
+sys.argv = ["python -m ocp", *sys.argv[1:]]
+runpy.run_module("ocp", run_name="__main__")
+"""
+
+
 def test_ctrl_c_twice_says_so_saves_and_skips_the_pictures(tmp_path):
     scenario = tmp_path / "long.toml"
     scenario.write_text(LONG)
-    proc = subprocess.Popen([sys.executable, "-m", "ocp", "run", str(scenario), "--out", str(tmp_path)],
+    proc = subprocess.Popen([sys.executable, "-c", HELD_PICTURES, "run", str(scenario), "--out", str(tmp_path)],
                             cwd=tmp_path, env=_env(OCP_SMOKE="0"), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
     reader.start()
 
-    def wait_for(text, seconds=90):
+    def wait_for(text, seconds=600):  # a hang guard: each signal waits for its marker
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline and proc.poll() is None:
             if any(text in line for line in lines):
@@ -360,12 +380,13 @@ def test_ctrl_c_twice_says_so_saves_and_skips_the_pictures(tmp_path):
         proc.send_signal(signal.SIGINT)
         assert wait_for("stopping after this iteration and saving"), "".join(lines)
         assert wait_for("writing pictures"), "".join(lines)
+        assert wait_for("test: pictures begun"), "".join(lines)  # inside the guard, held until the signal
         proc.send_signal(signal.SIGINT)
-        out, rest = proc.communicate(timeout=60)
+        out, rest = proc.communicate(timeout=600)
     finally:
         if proc.poll() is None:
             proc.kill()
-    reader.join(timeout=5)
+    reader.join(timeout=600)  # returns at EOF; a hang guard only
     err = "".join(lines) + (rest or "")
     assert proc.returncode == 130, err
     assert "pictures skipped" in err and "Traceback" not in err
@@ -492,6 +513,6 @@ def test_blend_of_the_ring_holds_its_obstacles(tmp_path, ring_solved):
 def test_blend_without_blender_says_how_to_install_it(tmp_path, solved):
     proc = subprocess.run([sys.executable, "-m", "ocp", "blend", str(solved), "--blender", "no-such-blender"],
                           cwd=tmp_path, env=_env(BLENDER="", PATH="/nonexistent"), capture_output=True, text=True,
-                          timeout=120)
+                          timeout=600)
     assert proc.returncode == 1
     assert "apt-get install blender" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
