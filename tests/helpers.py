@@ -311,6 +311,8 @@ def planted_library(folder: Path):
 # ---------------------------------------------------------------------------- scenario texts
 #: The [model] of the small flock of the scenario tests: 4 agents.
 FLOCK_MODEL = 'type = "flock"\nn_agents = 4'
+#: A rope of six particles (models.Chain), pinned at particle 0.
+CHAIN_MODEL = 'type = "chain"\nn_particles = 6\nlength = 0.5'
 
 
 def _toml(value) -> str:
@@ -357,3 +359,9 @@ def scenario_text(*keyframes: str, name: str | None = "tiny", n_steps: int = 8, 
     for body in keyframes or (keyframe_table("center_of_mass", n_steps, target=[1.0, 0.5]),):
         blocks.append(f"[[keyframes]]\n{body}")
     return ("\n\n" if spaced else "\n").join([*blocks, *tables]) + "\n"
+
+
+def rope_text(initial_state: str | None = None) -> str:
+    """The six-particle rope (:data:`CHAIN_MODEL`, 20 steps of 10 ms) with its end keyed to (0.3, 0, 0.8) m."""
+    return scenario_text(keyframe_table("state", 20, particles=[5], x=[[0.3, 0.0, 0.8]]), name="rope",
+                         n_steps=20, dt=0.01, model=CHAIN_MODEL, initial_state=initial_state)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import helpers
 import numpy as np
 import pytest
 
@@ -54,22 +55,7 @@ def test_bad_arguments_name_the_field(kw, match):
         models.Chain(**kw)
 
 
-CHAIN_SCENARIO = """
-name = "rope"
-n_steps = 20
-dt = 0.01
-[model]
-type = "chain"
-n_particles = 6
-length = 0.5
-[initial_state]
-velocity = [0.0, 0.5, 0.0]
-[[keyframes]]
-type = "state"
-step = 20
-particles = [5]
-x = [[0.3, 0.0, 0.8]]
-"""
+CHAIN_SCENARIO = helpers.rope_text("velocity = [0.0, 0.5, 0.0]")
 
 
 def test_a_scenario_builds_a_chain_at_rest_with_its_links():

@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import helpers
 import numpy as np
 import pytest
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -138,20 +139,7 @@ def test_animation_frames_move_the_links(chain_run):
 
 
 # ---------------------------------------------------------------------------- the .blend
-ROPE = """
-name = "rope"
-n_steps = 20
-dt = 0.01
-[model]
-type = "chain"
-n_particles = 6
-length = 0.5
-[[keyframes]]
-type = "state"
-step = 20
-particles = [5]
-x = [[0.3, 0.0, 0.8]]
-"""
+ROPE = helpers.rope_text(None)
 
 FAKE_BLENDER = """#!{python}
 import json, sys
