@@ -120,7 +120,9 @@ def _run_command(cmd: list[str], env: dict, log: Path, timeout: float | None) ->
 
 def _size(problem, model) -> str:
     n, steps = problem.x0.shape[0], problem.n_steps
-    grid = getattr(model, "grid_shape", None)
+    from models import capabilities
+
+    grid = capabilities(model).grid_shape
     if grid is not None:
         return f"{n:,} particles ({grid[0]}×{grid[1]}) × {steps} steps"
     kind = "agents" if type(model).__name__ == "Flock" else "particles"
@@ -129,9 +131,11 @@ def _size(problem, model) -> str:
 
 def _stage_sizes(scenario) -> str:
     """" (stages at 14×14, 26×26)": the resolutions of the stages that differ from the problem's."""
+    from models import capabilities
+
     sizes = []
     for stage in scenario.stages:
-        grid = getattr(stage.problem.model, "grid_shape", None)
+        grid = capabilities(stage.problem.model).grid_shape
         label = f"{grid[0]}×{grid[1]}" if grid is not None else f"{stage.problem.x0.shape[0]}"
         if stage.problem.n_steps != scenario.problem.n_steps:
             label += f", {stage.problem.n_steps} steps"

@@ -26,7 +26,7 @@ import numpy as np
 from models import capabilities
 
 from .._files import safe_name
-from ..export import export_plan, export_result, obstacle_meshes
+from ..export import export_plan, export_result, obstacle_meshes, xyz
 from ..plotting import keyframe_label
 from .inputs import load_saved, scenario_from_result
 from .session import say
@@ -102,7 +102,7 @@ def blend_job(result, keyframes, blend, *, name: str, dim: int, obstacles=(), fp
     options = {"fps": fps, "start_frame": start_frame}
     (pc2,) = export_result(result, "pc2", blend.parent, name=blend.stem, **options)
     plan = export_plan(result, **options)
-    job = {"mesh": {"name": name, "vertices": _xyz(result.x[0]).tolist(),
+    job = {"mesh": {"name": name, "vertices": xyz(result.x[0]).tolist(),
                     "faces": [] if result.faces is None else np.asarray(result.faces).tolist(),
                     "edges": [] if result.edges is None else np.asarray(result.edges).tolist()},
            "pc2": pc2.name, "frame_start": plan.start_frame, "frame_end": plan.last_frame, "fps": plan.fps,
@@ -128,14 +128,6 @@ def run_blender(exe: str, job: dict) -> tuple[float, str]:
     return time.perf_counter() - t, _version(proc.stdout)
 
 
-def _xyz(x) -> np.ndarray:
-    """x (..., d) [m] as (..., 3): a 2-D position at z = 0."""
-    x = np.asarray(x, float)
-    out = np.zeros(x.shape[:-1] + (3,))
-    out[..., :x.shape[-1]] = x
-    return out
-
-
 def blend_targets(keyframes, dim: int, dt: float, plan) -> list[dict]:
     """The keyframe targets as JSON data for :mod:`.blender_scene`: one entry per target mark
     (:meth:`ocp.Keyframe.target_marks` in the model's ``dim``; 2-D targets at z = 0).
@@ -151,9 +143,9 @@ def blend_targets(keyframes, dim: int, dt: float, plan) -> list[dict]:
             entry = {"name": f"{keyframe_label(k, kf, dt)} target" + (f" {j + 1}" if j else ""), "frame": frame,
                      "kind": mark.kind}
             if mark.kind == "outline":
-                entry["segments"] = _xyz(mark.segments).tolist()
+                entry["segments"] = xyz(mark.segments).tolist()
             else:
-                entry["points"] = _xyz(mark.points).tolist()
+                entry["points"] = xyz(mark.points).tolist()
             out.append(entry)
     return out
 

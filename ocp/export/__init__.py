@@ -9,6 +9,7 @@
 * :mod:`ocp.export.usd` — USD (needs the ``usd`` extra).
 """
 
+from ._positions import xyz
 from .formats import (
     FORMATS,
     UP_AXES,
@@ -47,4 +48,5 @@ __all__ = [
     "write_npz",
     "write_obj_sequence",
     "write_pc2",
+    "xyz",
 ]

@@ -1,10 +1,10 @@
-"""The one check of the (S, P, 3) positions that every writer of :mod:`ocp.export` takes."""
+"""The one check of the (S, P, 3) positions that every writer of :mod:`ocp.export` takes, and the one z = 0 padding."""
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["checked_positions"]
+__all__ = ["checked_positions", "xyz"]
 
 
 def checked_positions(positions) -> np.ndarray:
@@ -18,3 +18,11 @@ def checked_positions(positions) -> np.ndarray:
     if not np.all(np.isfinite(pos)):
         raise ValueError("positions contain NaN or inf; nothing was written")
     return pos
+
+
+def xyz(x) -> np.ndarray:
+    """x (..., dim) [m], dim 1..3, as float (..., 3): z = 0 in 2-D (and y = z = 0 in 1-D)."""
+    x = np.asarray(x, dtype=float)
+    out = np.zeros(x.shape[:-1] + (3,))
+    out[..., :x.shape[-1]] = x
+    return out

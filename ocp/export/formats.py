@@ -65,7 +65,7 @@ import numpy as np
 from .. import _checks
 from .._files import atomic_write, safe_name
 from ..trajectory import Motion
-from ._positions import checked_positions
+from ._positions import checked_positions, xyz
 from .links import index_rows, polylines
 
 __all__ = ["FORMATS", "FramePlan", "frame_steps", "frame_positions", "plan_frames", "sample_motion", "write_pc2",
@@ -328,6 +328,4 @@ def _xyz(x) -> np.ndarray:
     x = np.asarray(x, dtype=float)
     if x.ndim != 3 or x.shape[2] not in (1, 2, 3):
         raise ValueError(f"x must be (n_steps+1, n_particles, dim) with dim 1..3, got shape {x.shape}")
-    out = np.zeros(x.shape[:2] + (3,))
-    out[:, :, :x.shape[2]] = x
-    return out
+    return xyz(x)
