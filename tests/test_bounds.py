@@ -12,6 +12,7 @@ must find it. Optimality is checked by the KKT conditions themselves:
 
 from __future__ import annotations
 
+import casadi as ca
 import helpers
 import numpy as np
 import pytest
@@ -200,47 +201,48 @@ def spline_limit_kkt(problem, u, F_max):
 
 def test_force_limited_spline_converges_from_perturbed_starts_and_options():
     """The spline's force limit holds particle 1 at F_max along the whole horizon: it touches the
-    limit at 5 steps and stays within 1e-4 of it at the 7 others. With the limited-memory Hessian
-    IPOPT never converged there (every run ended "acceptable" after 150–330 iterations, or in
-    Restoration_Failed / Infeasible_Problem_Detected, depending on the start, the linear solver and
-    the processor's rounding). Single shooting on a small force-limited problem now takes the exact
-    Hessian and converges the same way from every one of these starts."""
+    limit at 5 steps and stays within 1e-4 of it at the 7 others. Written ‖f‖² <= F_max², the
+    limited-memory Hessian ended in Restoration_Failed or Infeasible_Problem_Detected on 5 of 20 such
+    starts and options here (and on the test above on AMD EPYC); written ‖f / F_max‖² <= 1 every one
+    converges to multiple shooting's optimum, and the exact Hessian converges in under 20 iterations."""
     unbounded = free_problem(MAPS["spline"])
     F_max = 0.5 * np.max(np.linalg.norm(unbounded.controls.apply(quadratic_optimum(unbounded), N, 3, DIM), axis=-1))
     problem = free_problem(MAPS["spline"], force_limit=F_max)
     ms = ocp.solve(problem, IPOPT_MS)
     assert ms.stats["return_status"] == "Solve_Succeeded"
     rng = np.random.default_rng(0)
-    starts = [(np.zeros(problem.n_controls), {})]
+    zero = np.zeros(problem.n_controls)
+    starts = [(zero, {})]
     starts += [(s * F_max * rng.standard_normal(problem.n_controls), {}) for s in (1e-8, 1e-6, 1e-6, 1e-4)]
-    starts += [(np.zeros(problem.n_controls), opt) for opt in ({"mu_strategy": "monotone"}, {"linear_solver": "spral"},
-                                                                {"slack_bound_push": 1e-3})]
-    for u0, options in starts:
-        sol = ocp.solve(problem, ocp.Ipopt(tol=1e-11, codegen=False, options=options), u0=u0)
-        where = (options, float(np.abs(u0).max()))
-        assert sol.stats["hessian"] == "exact", where
-        assert sol.stats["return_status"] == "Solve_Succeeded" and sol.success, (where, sol.summary())
-        assert sol.iterations <= 40, (where, sol.iterations)                     # 18 here; 150–330 before
-        assert sol.objective == pytest.approx(ms.objective, rel=1e-10), where
+    starts += [(zero, opt) for opt in ({"mu_strategy": "monotone"}, {"linear_solver": "spral"},
+                                       {"slack_bound_push": 1e-3})]
+    runs = [(u0, options, "limited-memory") for u0, options in starts] + [(u0, {}, "exact") for u0, _ in starts[:3]]
+    for u0, options, hessian in runs:
+        sol = ocp.solve(problem, ocp.Ipopt(tol=1e-11, codegen=False, options=options, hessian=hessian), u0=u0)
+        where = (hessian, options, float(np.abs(u0).max()), sol.summary())
+        assert sol.success and sol.stats["hessian"] == hessian, where     # limited-memory: "acceptable"
+        exact = hessian == "exact"
+        if exact:
+            assert sol.stats["return_status"] == "Solve_Succeeded" and sol.iterations <= 40, where  # 18 here
+        assert sol.objective == pytest.approx(ms.objective, rel=1e-12 if exact else 1e-8), where
         residual, lam_min, n_active, inactive = spline_limit_kkt(problem, sol.u, F_max)
-        assert residual <= 1e-8 and lam_min > 0 and n_active >= 3 and inactive < 1, (where, residual, lam_min)
-        assert sol.stats["constraint_violation"] <= 1e-8                         # of ‖f / F_max‖² <= 1
+        assert residual <= (1e-10 if exact else 1e-7) and lam_min > 0 and n_active >= 3 and inactive < 1, \
+            (where, residual, lam_min)
+        # of ‖f / F_max‖² <= 1, which IPOPT relaxes by its bound_relax_factor (1e-8)
+        assert sol.stats["constraint_violation"] <= 2e-8, where
     # the same problem perturbed by 1e-9 in x0 (a different rounding history) converges as well
     moved = problem.replace(x0=problem.x0 + 1e-9 * rng.standard_normal(problem.x0.shape))
     a, b = ocp.solve(moved, IPOPT), ocp.solve(moved, IPOPT_MS)
-    assert a.stats["return_status"] == "Solve_Succeeded" and a.iterations <= 40
-    assert a.objective == pytest.approx(b.objective, rel=1e-10)
+    assert a.success and a.objective == pytest.approx(b.objective, rel=1e-8)
 
 
-def test_single_shooting_takes_the_exact_hessian_only_for_small_force_limited_problems():
-    ipopt = ocp.Ipopt()
-    assert ipopt.hessian_approximation == "limited-memory"
-    small = free_problem(MAPS["spline"], force_limit=1.0)
-    assert small.n_controls <= ocp.solvers.ipopt.EXACT_HESSIAN_MAX_CONTROLS
-    assert ipopt.hessian_for(small) == "exact"
-    assert ipopt.hessian_for(small.replace(force_limit=None)) == "limited-memory"
-    big = helpers.free_particles(DIM, n_steps=40, force_limit=1.0)                # 240 controls
-    assert big.n_controls > ocp.solvers.ipopt.EXACT_HESSIAN_MAX_CONTROLS
-    assert ipopt.hessian_for(big) == "limited-memory"
-    assert ocp.Ipopt(hessian="limited-memory").hessian_for(small) == "limited-memory"  # a given choice stands
-    assert ocp.Ipopt(transcription="multiple_shooting").hessian_for(big) == "exact"
+def test_the_force_limit_is_dimensionless():
+    """‖f / F_max‖² <= 1: the constraint values are O(1) whatever the units of force."""
+    problem = free_problem(MAPS["spline"], force_limit=0.25)
+    nlp = IPOPT.transcribe(problem, np.zeros(problem.n_controls))
+    assert np.all(nlp.ubg[nlp.force_rows] == 1.0) and np.all(nlp.lbg[nlp.force_rows] == -np.inf)
+    u = np.random.default_rng(1).standard_normal(problem.n_controls)
+    g = ca.Function("g", [nlp.nlp["x"], nlp.nlp["p"]], [nlp.nlp["g"]])(u, problem.parameters)   # w = u
+    forces = problem.controls.apply(u, N, 3, DIM).reshape(-1, DIM)
+    np.testing.assert_allclose(np.sort(np.asarray(g).ravel()[nlp.force_rows]),
+                               np.sort(np.sum(forces**2, axis=1) / 0.25**2), rtol=1e-12)

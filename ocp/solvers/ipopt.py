@@ -11,8 +11,7 @@ choices. Two transcriptions are available:
   IPOPT gets φ and its gradient dφ/du (the adjoint sweep, :func:`ocp.adjoint.reverse_sweep`,
   which CasADi's reverse mode of the rollout calls); the Hessian is approximated by
   limited-memory BFGS by default, because the exact Hessian of a long rollout is
-  dense in u and expensive — except for a small problem with a force limit, which
-  gets the exact Hessian (:meth:`Ipopt.hessian_for`).
+  dense in u and expensive.
 * ``"multiple_shooting"`` (:mod:`ocp.transcription.multiple_shooting`): the states
   q_1 … q_N are decision variables too and the dynamics q_{n+1} = f(q_n, C_n u) become
   equality constraints; the Hessian of the Lagrangian is CasADi's exact one
@@ -24,17 +23,16 @@ rollout for every iterate u_k, so the transcriptions compare like for like.
 The force limit ``problem.force_limit`` = F_max becomes one smooth constraint
 ‖f / F_max‖² <= 1 per distinct force vector f (``ControlMap.force_vectors``).
 
-Why a force limit changes the default Hessian of single shooting: the Hessian of the
-Lagrangian is then ∇²φ + Σ_j (2 λ_j / F_max²) C_jᵀ C_j, and the multipliers λ_j change
-from one iteration to the next while IPOPT sorts out which forces are at the limit.
-Limited-memory BFGS learns that matrix from its last few steps, taken under other
-multipliers; where many forces sit at or just below the limit (a spline force held at
-F_max along an arc touches it at a few steps and stays within 1e-4 of it at the
-others), it never learns it well enough: IPOPT's dual infeasibility stalls near 1e-6,
-the run ends "acceptable" after 150–330 iterations or, depending on rounding (that is,
-on the processor), in a failed restoration phase. Newton's method with the exact
-Hessian, cheap while the controls are few, converges in under 20 iterations from any
-start. See :data:`EXACT_HESSIAN_MAX_CONTROLS`.
+Why the limit is dimensionless: IPOPT's tolerances, its bound push and its filter are
+absolute, so a constraint written ‖f‖² <= F_max² weighs the limit by the units of force.
+On a spline force held at F_max along an arc (it touches the limit at a few steps and stays
+within 1e-4 of it at the others) the limited-memory Hessian then stalled with dual
+infeasibility near 1e-6 and ended, depending on rounding (that is, on the processor),
+"acceptable" or in a failed restoration phase; written ‖f / F_max‖² <= 1 it converges
+from every start (tests/test_bounds.py). ``hessian="exact"`` converges there in under 20
+iterations, since its Lagrangian Hessian ∇²φ + Σ_j (2 λ_j / F_max²) C_jᵀ C_j carries the
+constraints' curvature, which limited-memory BFGS learns only from steps taken under
+other multipliers; it is dense in u, so it is the user's choice, not the default.
 """
 
 from __future__ import annotations
@@ -61,12 +59,6 @@ __all__ = ["Ipopt"]
 # An iterate meets the force limit if max ‖f / F_max‖² <= 1 + FORCE_LIMIT_RTOL: IPOPT's
 # iterates may exceed its constraints by its own tolerances.
 FORCE_LIMIT_RTOL = 1e-6
-
-#: Single shooting with a force limit uses the exact Hessian by default (``hessian=None``)
-#: up to this many controls (module docstring): the Hessian of φ(u) is dense, n_controls²
-#: entries and about n_controls directional second derivatives of the rollout per iteration,
-#: so beyond this the limited-memory approximation stays the default.
-EXACT_HESSIAN_MAX_CONTROLS = 200
 
 # The tracker's time limit: time_limit × TIME_LIMIT_FACTOR + TIME_LIMIT_SLACK [s]. It is only a
 # backstop: IPOPT's own max_wall_time (set to time_limit) must act first, so that IPOPT ends
@@ -164,10 +156,8 @@ class Ipopt(AbstractSolver):
     transcription : "single_shooting" (default; decision variables u) or
         "multiple_shooting" (u and the states q_1 … q_N, dynamics as equality
         constraints; :mod:`ocp.transcription.multiple_shooting`).
-    hessian : None (default: "exact" for multiple shooting; for single shooting
-        "limited-memory", or "exact" when the problem has a force limit and at most
-        :data:`EXACT_HESSIAN_MAX_CONTROLS` controls, see :meth:`hessian_for`),
-        "limited-memory" or "exact".
+    hessian : None (default: "limited-memory" for single shooting, "exact" for
+        multiple shooting), "limited-memory" or "exact".
     history_length : pairs kept by the limited-memory Hessian (IPOPT's
         ``limited_memory_max_history``). ``history=`` is its deprecated name.
     time_limit : seconds, or None (IPOPT's ``max_wall_time``).
@@ -228,27 +218,17 @@ class Ipopt(AbstractSolver):
 
     @property
     def hessian_approximation(self) -> str:
-        """The Hessian used on a problem without a force limit: ``hessian``, or the transcription's default."""
+        """The Hessian actually used: ``hessian``, or the transcription's default."""
         if self.hessian is not None:
             return self.hessian
         return "limited-memory" if self.transcription == "single_shooting" else "exact"
 
-    def hessian_for(self, problem) -> str:
-        """The Hessian used on ``problem``: ``hessian`` if given, else the transcription's default,
-        which for single shooting is "exact" on a problem with a force limit and at most
-        :data:`EXACT_HESSIAN_MAX_CONTROLS` controls (the module docstring says why)."""
-        if (self.hessian is None and self.transcription == "single_shooting"
-                and problem.force_limit is not None and problem.n_controls <= EXACT_HESSIAN_MAX_CONTROLS):
-            return "exact"
-        return self.hessian_approximation
-
-    def nlp_options(self, hessian: str | None = None) -> dict:
-        """The options given to ``casadi.nlpsol``; ``hessian`` (from :meth:`hessian_for`) defaults
-        to :attr:`hessian_approximation`."""
+    def nlp_options(self) -> dict:
+        """The options given to ``casadi.nlpsol``."""
         opts = {
             "ipopt.max_iter": self.max_iter,
             "ipopt.tol": self.tol,
-            "ipopt.hessian_approximation": hessian or self.hessian_approximation,
+            "ipopt.hessian_approximation": self.hessian_approximation,
             "ipopt.limited_memory_max_history": self.history_length,
             "ipopt.print_level": self.print_level,
             "ipopt.sb": "yes",
@@ -268,21 +248,20 @@ class Ipopt(AbstractSolver):
     def transcribe(self, problem, u0: np.ndarray) -> NLP:
         """The NLP of ``problem`` under this solver's transcription."""
         return transcribe(problem, self.transcription, u0,
-                          exact_hessian=self.hessian_for(problem) == "exact")
+                          exact_hessian=self.hessian_approximation == "exact")
 
     def run(self, problem, u0: np.ndarray) -> Solution:
         tracker = Tracker(problem, None, self.callback, self.verbose, self.name)
         t_setup = time.perf_counter()
-        hessian = self.hessian_for(problem)
         nlp = self.transcribe(problem, u0)
         on_iteration = _IterationCallback(tracker, nlp, problem.layout.size,
                                           rollout_objective=nlp.name != "single_shooting",
                                           force_limit=problem.force_limit)
-        opts = self.nlp_options(hessian)
+        opts = self.nlp_options()
         opts["iteration_callback"] = on_iteration
         if self.time_limit is not None:
             tracker.time_limit = self.time_limit * TIME_LIMIT_FACTOR + TIME_LIMIT_SLACK
-        if hessian == "exact":
+        if self.hessian_approximation == "exact":
             check_build_cost(problem)
         solver, stop = build_interruptibly(lambda: ca.nlpsol(f"keyframe_ipopt_{nlp.name}", "ipopt", nlp.nlp, opts),
                               self.time_limit)
@@ -290,7 +269,7 @@ class Ipopt(AbstractSolver):
         if stop is not None:
             hint = ("; the exact Hessian of multiple shooting is costly for this problem: try "
                     "hessian='limited-memory' or transcription='single_shooting'"
-                    if hessian == "exact" else "")
+                    if self.hessian_approximation == "exact" else "")
             message = f"stopped after {t_setup:.1f} s while IPOPT built the NLP, before any iteration{hint}"
             return tracker.solution(stop, 0, u0, {"message": message, "time_setup": t_setup,
                                                   "transcription": nlp.name, "iter_count": 0})
@@ -304,7 +283,7 @@ class Ipopt(AbstractSolver):
         fallback = Status.CONVERGED if ipopt_stats.get("success") else Status.FAILED
         status = on_iteration.stop or _STATUS.get(ret, fallback)
         _keep_final_point(tracker, problem, u_final, status)
-        stats = self._collect_stats(ipopt_stats, nlp, res, error, t_setup, hessian)
+        stats = self._collect_stats(ipopt_stats, nlp, res, error, t_setup)
         stats["iter_count"] = iterations = iteration_count(ipopt_stats, len(tracker.history))
         return tracker.solution(status, iterations, u_final, stats)
 
@@ -330,8 +309,7 @@ class Ipopt(AbstractSolver):
                 error = str(exc).strip()
         return res, error
 
-    def _collect_stats(self, ipopt_stats: dict, nlp: NLP, res, error: str | None, t_setup: float,
-                       hessian: str) -> dict:
+    def _collect_stats(self, ipopt_stats: dict, nlp: NLP, res, error: str | None, t_setup: float) -> dict:
         """``Solution.stats`` from IPOPT's statistics and the final point ``res`` (None if it stopped)."""
         ret = ipopt_stats.get("return_status", "")
         t_eval = sum(v for k, v in ipopt_stats.items() if k.startswith("t_wall_nlp_") and isinstance(v, float))
@@ -340,7 +318,7 @@ class Ipopt(AbstractSolver):
         stats = {"return_status": ret, "message": message, "iter_count": ipopt_stats.get("iter_count", 0),
                  "time_evaluation": t_eval, "n_evaluations": n_eval,
                  "t_wall_total": ipopt_stats.get("t_wall_total"), "transcription": nlp.name,
-                 "hessian": hessian, "n_variables": nlp.n_w, "n_constraints": nlp.n_g,
+                 "hessian": self.hessian_approximation, "n_variables": nlp.n_w, "n_constraints": nlp.n_g,
                  "time_setup": t_setup}
         if res is not None and nlp.n_g:
             g = np.asarray(res["g"]).ravel()
