@@ -30,7 +30,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import run  # noqa: E402
 
-from models import cloth_forces, flock, kernels  # noqa: E402
+from models import flock, kernels  # noqa: E402
+from models.cloth import forces as cloth_forces  # noqa: E402
 from ocp import codegen  # noqa: E402
 
 

@@ -157,6 +157,33 @@ def test_no_import_cycle_among_the_benchmarks():
     assert cycle is None, "import cycle among benchmarks/*.py: " + " → ".join(cycle or ())
 
 
+@pytest.mark.parametrize("folder", ["benchmarks", "examples", "tests"])
+def test_scripts_import_only_what_the_packages_have(folder):
+    """Every ``from ocp… / models… import name`` in the scripts names a module or an attribute that exists
+    (a module that moved, say ``models.cloth_forces``, fails here, not when a benchmark is next run)."""
+    import importlib
+
+    missing = []
+    for path in sorted((ROOT / folder).glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+            if isinstance(node, ast.Import):
+                pairs = [(a.name, None) for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+                pairs = [(node.module, a.name) for a in node.names]
+            else:
+                continue
+            for module, name in pairs:
+                if module.split(".")[0] not in ("ocp", "models"):
+                    continue
+                try:
+                    found = importlib.import_module(module)
+                    if name is not None and not hasattr(found, name):
+                        importlib.import_module(f"{module}.{name}")
+                except ImportError:
+                    missing.append(f"{path.relative_to(ROOT)}:{node.lineno}: {module}" + (f" {name}" if name else ""))
+    assert not missing, f"imports that no longer resolve: {missing}"
+
+
 def _sources():
     return sorted(p for package in ("ocp", "models") for p in (ROOT / package).rglob("*.py"))
 
