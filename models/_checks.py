@@ -15,6 +15,7 @@ import warnings
 import numpy as np
 
 __all__ = ["SizeWarning", "array", "available_memory", "boolean", "check_memory", "float_array", "format_bytes",
+           "nonnegative_array", "set_field",
            "indices", "integer", "is_int", "numeric", "real", "suggest", "vector"]
 
 #: A problem estimated to need more than this fraction of the available memory gets a SizeWarning.
@@ -175,6 +176,20 @@ def float_array(name: str, value, shape: tuple, *, positive: bool = False) -> np
     if positive and np.any(arr <= 0):
         raise ValueError(f"{name} must be > 0 everywhere, got min {arr.min()}")
     return arr
+
+
+def nonnegative_array(name: str, value, shape: tuple) -> np.ndarray:
+    """``value`` as a finite float array of ``shape`` with every entry >= 0 (a spring's stiffness or damping)."""
+    arr = float_array(name, value, shape)
+    if np.any(arr < 0):
+        raise ValueError(f"{name} must be >= 0, got min {arr.min()}; stiffness and damping "
+                         "cannot be negative")
+    return arr
+
+
+def set_field(obj, name: str, value) -> None:
+    """Set a field of a frozen dataclass (in its ``__post_init__``, where the checked value replaces the given)."""
+    object.__setattr__(obj, name, value)
 
 
 def vector(name: str, value, dim: int) -> np.ndarray:

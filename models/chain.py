@@ -26,10 +26,10 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from . import _checks
-from .cloth.checks import _nonnegative, _obstacles, _set
-from .cloth.cloth import STABILITY_SAFETY
-from .cloth.forces import ClothForces, SpringForceLaw
+from ._checks import nonnegative_array, set_field
+from .cloth.forces import STABILITY_SAFETY, ClothForces, SpringForceLaw
 from .integrators import symplectic_euler
+from .obstacles import as_obstacles
 
 __all__ = ["Chain"]
 
@@ -91,18 +91,18 @@ class Chain(SpringForceLaw):
             raise ValueError("direction must be a non-zero (3,) vector, the way the rest chain runs")
         origin = _checks.vector("origin", self.origin, self.dim)
         h = length / (n - 1)
-        _set(self, "n_particles", n)
-        _set(self, "length", length)
-        _set(self, "rest_positions", origin + h * np.arange(n)[:, None] * (d / np.linalg.norm(d)))
-        _set(self, "edges", np.stack([np.arange(n - 1), np.arange(1, n)], axis=1))
-        _set(self, "masses", _checks.float_array("mass", self.mass, (n,), positive=True))
-        _set(self, "stiffness", _nonnegative("stiffness", self.stiffness, (n - 1,)))
-        _set(self, "damping", _nonnegative("damping", self.damping, (n - 1,)))
-        _set(self, "_g", np.zeros(self.dim) if self.gravity is None else
+        set_field(self, "n_particles", n)
+        set_field(self, "length", length)
+        set_field(self, "rest_positions", origin + h * np.arange(n)[:, None] * (d / np.linalg.norm(d)))
+        set_field(self, "edges", np.stack([np.arange(n - 1), np.arange(1, n)], axis=1))
+        set_field(self, "masses", _checks.float_array("mass", self.mass, (n,), positive=True))
+        set_field(self, "stiffness", nonnegative_array("stiffness", self.stiffness, (n - 1,)))
+        set_field(self, "damping", nonnegative_array("damping", self.damping, (n - 1,)))
+        set_field(self, "_g", np.zeros(self.dim) if self.gravity is None else
              _checks.vector("gravity", self.gravity, self.dim))
-        _set(self, "pinned", _checks.indices("pinned", self.pinned, n))
-        _set(self, "drag", _checks.real("drag", self.drag, nonnegative=True))
-        _set(self, "obstacles", _obstacles(self.obstacles))
+        set_field(self, "pinned", _checks.indices("pinned", self.pinned, n))
+        set_field(self, "drag", _checks.real("drag", self.drag, nonnegative=True))
+        set_field(self, "obstacles", as_obstacles(self.obstacles))
 
     @property
     def n_state(self) -> int:
@@ -114,7 +114,7 @@ class Chain(SpringForceLaw):
         return symplectic_euler(self._forces.force, self.masses, self.dim, dt, self.pinned)
 
     def max_stable_dt(self) -> float:
-        """Estimate [s] of symplectic Euler's stability limit, times :data:`models.cloth.cloth.STABILITY_SAFETY`
+        """Estimate [s] of symplectic Euler's stability limit, times :data:`models.cloth.forces.STABILITY_SAFETY`
         (:meth:`models.cloth.forces.ClothForces.stable_dt`, exact for a chain of springs)."""
         free = np.ones(self.n_particles, bool)
         free[self.pinned] = False

@@ -46,7 +46,7 @@ from numpy.typing import ArrayLike
 from . import _checks
 from .kernels import safe_norm, smooth_ramp, smooth_ramp_and_slope
 
-__all__ = ["Obstacle", "Plane", "Ground", "Sphere", "Torus", "smooth_ramp"]
+__all__ = ["Obstacle", "Plane", "Ground", "Sphere", "Torus", "as_obstacles", "smooth_ramp"]
 
 _MIN_NORM = 1e-12  # a normal or axis shorter than this is taken for the zero vector
 _HELPER_AXIS_LIMIT = 0.9  # |n_x| above this: n is too close to x̂ to build a frame from x̂, use ŷ
@@ -284,3 +284,13 @@ class Torus(Obstacle):
                                                      + np.sin(th) * e2[:, None, None])
              + self.minor_radius * np.sin(ph) * a[:, None, None])
         return P[0], P[1], P[2]
+
+
+def as_obstacles(value) -> tuple:
+    """One obstacle or a sequence of them, as a tuple (a model's ``obstacles`` field)."""
+    obstacles = (value,) if isinstance(value, Obstacle) else tuple(value)
+    for ob in obstacles:
+        if not isinstance(ob, Obstacle):
+            raise TypeError(f"obstacles must hold models.obstacles objects (Plane, Ground, Sphere, "
+                            f"Torus), got {type(ob).__name__}")
+    return obstacles

@@ -61,11 +61,12 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .. import _checks
+from .._checks import set_field
 from ..integrators import SYMMETRIC_SOLVERS, symplectic_euler
 from . import checks as cloth_checks
 from . import mesh
-from .checks import INTEGRATORS, SPRING_FAMILIES, _set
-from .forces import ClothForces, SpringForceLaw
+from .checks import INTEGRATORS, SPRING_FAMILIES
+from .forces import STABILITY_SAFETY, ClothForces, SpringForceLaw
 from .implicit import ImplicitSolve
 
 __all__ = ["Cloth", "INTEGRATORS", "SPRING_FAMILIES"]
@@ -74,7 +75,6 @@ __all__ = ["Cloth", "INTEGRATORS", "SPRING_FAMILIES"]
 # grid with either integrator: springs, their linearisation and the CasADi graph).
 _BYTES_PER_PARTICLE = 40_000
 
-STABILITY_SAFETY = 0.9  # max_stable_dt returns this fraction of the estimated stability limit
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -160,8 +160,8 @@ class Cloth(SpringForceLaw):
         if X.ndim != 2 or X.shape[1] != self.dim or X.shape[0] < 2:
             raise ValueError(f"rest_positions must have shape (n_particles, {self.dim}) with n_particles >= 2, "
                              f"got {X.shape}")
-        _set(self, "rest_positions", X)
-        _set(self, "faces", mesh.index_rows("faces", self.faces, X.shape[0], 3))
+        set_field(self, "rest_positions", X)
+        set_field(self, "faces", mesh.index_rows("faces", self.faces, X.shape[0], 3))
         cloth_checks.validate_springs(self, X)
         cloth_checks.validate_params(self, X.shape[0])
         cloth_checks.validate_options(self, X.shape[0])
@@ -255,7 +255,7 @@ class Cloth(SpringForceLaw):
         Symplectic Euler's limit for the fastest mode at any free particle, from
         the springs' rest directions, the obstacles and drag
         (:meth:`models.cloth.forces.ClothForces.stable_dt`; exact for a chain of
-        springs), times :data:`STABILITY_SAFETY`, which keeps it below the true
+        springs), times :data:`models.cloth.forces.STABILITY_SAFETY`, which keeps it below the true
         limit (see benchmarks/README.md). For the implicit integrator only the
         springs left out of ``implicit_families`` count (inf if none).
         """

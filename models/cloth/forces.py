@@ -33,6 +33,9 @@ import scipy.sparse as sps
 from ..kernels import lift_pairs
 from . import springs as spr
 
+#: max_stable_dt returns this fraction of the estimated stability limit (a cloth's, a chain's)
+STABILITY_SAFETY = 0.9
+
 __all__ = ["ClothForces", "SpringForceLaw"]
 
 
