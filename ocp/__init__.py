@@ -7,8 +7,9 @@ simulated particle system q_{n+1} = f(q_n, u_n) hit keyframes q*_n,
     argmin_u φ(u, Q) = ½ Σ_n ‖W_n (q_n − q*_n)‖² + ½ α Σ_n ‖C_n u‖².
 
 Every public name is re-exported here. The public submodules are
-:mod:`ocp.codegen` (generated C), :mod:`ocp.export` (animation files),
-:mod:`ocp.plotting` (pictures) and :mod:`ocp.scenario` (TOML scenario files);
+:mod:`ocp.codegen` (generated C), :mod:`ocp.export` (results and animation files),
+:mod:`ocp.plotting` (pictures), :mod:`ocp.scenario` (TOML scenario files) and
+:mod:`ocp.solvers` (the solver contract: :class:`AbstractSolver`, ``RUN_SETTINGS``, ``StopSolve``);
 everything else is internal even where its name has no underscore. The map of
 the package is docs/architecture.md.
 

@@ -30,6 +30,7 @@ keyframe_table : the body of one ``[[keyframes]]`` table.
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 from pathlib import Path
@@ -365,3 +366,19 @@ def rope_text(initial_state: str | None = None) -> str:
     """The six-particle rope (:data:`CHAIN_MODEL`, 20 steps of 10 ms) with its end keyed to (0.3, 0, 0.8) m."""
     return scenario_text(keyframe_table("state", 20, particles=[5], x=[[0.3, 0.0, 0.8]]), name="rope",
                          n_steps=20, dt=0.01, model=CHAIN_MODEL, initial_state=initial_state)
+
+
+# ---------------------------------------------------------------------------- a real Blender
+#: Tests that run the real Blender; a machine without it skips them (CI installs no Blender).
+needs_blender = pytest.mark.skipif(shutil.which("blender") is None,
+                                   reason="Blender is not on PATH (Debian: apt-get install blender)")
+
+
+def read_blend(blend, script: str, folder) -> dict:
+    """What ``script`` (Python run inside Blender, with ``bpy`` and ``out``, the report path) writes
+    to ``out`` as JSON, read from the .blend file ``blend`` by a headless Blender."""
+    check, report = Path(folder) / "check.py", Path(folder) / "report.json"
+    check.write_text("import bpy, json, sys\nout = sys.argv[sys.argv.index('--') + 1]\n" + script)
+    subprocess.run(["blender", "-b", str(blend), "--factory-startup", "--python-exit-code", "1", "--python",
+                    str(check), "--", str(report)], check=True, capture_output=True, timeout=600)
+    return json.loads(report.read_text())

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import keyframe_table, scenario_text
+from helpers import keyframe_table, needs_blender, read_blend, scenario_text
 from PIL import Image, ImageSequence, ImageStat
 
 import ocp
@@ -396,8 +396,6 @@ def test_ctrl_c_twice_says_so_saves_and_skips_the_pictures(tmp_path):
 
 # ---------------------------------------------------------------------------- blend (a real Blender)
 CHECK_BLEND = """\
-import bpy, json, sys
-out = sys.argv[sys.argv.index("--") + 1]
 scene = bpy.context.scene
 obj = [o for o in scene.objects if o.type == "MESH" and o.modifiers][0]
 mod = obj.modifiers[0]
@@ -414,19 +412,12 @@ json.dump({"start": scene.frame_start, "end": scene.frame_end, "fps": scene.rend
 """
 
 
-@pytest.mark.skipif(shutil.which("blender") is None,
-                    reason="Blender is not on PATH (Debian: apt-get install blender)")
+@needs_blender
 def test_blend_writes_a_scene_that_plays_the_result_in_real_time(tmp_path, solved):
-    import json
     blend = tmp_path / "scene.blend"
     proc = keyframe("blend", solved, "--out", blend, "--fps", 24, cwd=tmp_path, timeout=600)
     assert "wrote" in proc.stdout and "real time" in proc.stdout
-    check = tmp_path / "check.py"
-    check.write_text(CHECK_BLEND)
-    report = tmp_path / "report.json"
-    subprocess.run(["blender", "-b", str(blend), "--factory-startup", "--python-exit-code", "1", "--python",
-                    str(check), "--", str(report)], check=True, capture_output=True, timeout=600)
-    got = json.loads(report.read_text())
+    got = read_blend(blend, CHECK_BLEND, tmp_path)
     result = ocp.load_result(solved)
     plan = ocp.export.export_plan(result, fps=24)
     assert (got["start"], got["end"]) == (1, plan.last_frame) and got["fps"] == pytest.approx(24)
@@ -487,23 +478,15 @@ def test_blend_obstacles_are_meshes_on_their_surfaces():
     assert obstacle_meshes((), x) == []
 
 
-@pytest.mark.skipif(shutil.which("blender") is None,
-                    reason="Blender is not on PATH (Debian: apt-get install blender)")
+@needs_blender
 def test_blend_of_the_ring_holds_its_obstacles(tmp_path, ring_solved):
-    import json
     result = ring_solved
     blend = tmp_path / "ring.blend"
     proc = keyframe("blend", result, "--out", blend, cwd=tmp_path, timeout=600)
     assert "2 obstacle(s)" in proc.stdout
-    check = tmp_path / "check.py"
-    check.write_text("import bpy, json, sys\n"
-                     "out = sys.argv[sys.argv.index('--') + 1]\n"
-                     "obs = bpy.data.collections['obstacles'].objects\n"
-                     "json.dump({o.name: [list(v.co) for v in o.data.vertices] for o in obs}, open(out, 'w'))\n")
-    report = tmp_path / "obstacles.json"
-    subprocess.run(["blender", "-b", str(blend), "--factory-startup", "--python-exit-code", "1", "--python",
-                    str(check), "--", str(report)], check=True, capture_output=True, timeout=600)
-    got = json.loads(report.read_text())
+    got = read_blend(blend, "obs = bpy.data.collections['obstacles'].objects\n"
+                                    "json.dump({o.name: [list(v.co) for v in o.data.vertices] for o in obs}, "
+                                    "open(out, 'w'))\n", tmp_path)
     assert sorted(got) == ["obstacle 1 (Torus)", "obstacle 2 (Ground)"]
     torus = ocp.load_scenario(SCENARIOS / "cloth_ring.toml").model.obstacles[0]
     np.testing.assert_allclose(_signed_distances(torus, np.array(got["obstacle 1 (Torus)"])), 0.0, atol=1e-6)

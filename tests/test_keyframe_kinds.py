@@ -13,13 +13,12 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 import pytest
-from helpers import central_difference
+from helpers import central_difference, needs_blender, read_blend
 from matplotlib.figure import Figure
 from PIL import Image
 
@@ -210,8 +209,6 @@ def test_blend_job_holds_the_target(tmp_path):
 
 
 CHECK_TARGETS = """\
-import bpy, json, sys
-out = sys.argv[sys.argv.index("--") + 1]
 objs = bpy.data.collections["keyframe targets"].objects
 json.dump({"targets": {o.name: [o.type, o.empty_display_type if o.type == "EMPTY" else "", list(o.location)]
                        for o in objs},
@@ -219,18 +216,13 @@ json.dump({"targets": {o.name: [o.type, o.empty_display_type if o.type == "EMPTY
 """
 
 
-@pytest.mark.skipif(shutil.which("blender") is None,
-                    reason="Blender is not on PATH (Debian: apt-get install blender)")
+@needs_blender
 def test_real_blender_shows_the_new_kinds_target(tmp_path):
     problem = _problem(3)
     job, _ = blend_job(_result(problem), problem.keyframes, tmp_path / "mid.blend", name="midpoint", dim=3,
                        fps=24)
     run_blender(shutil.which("blender"), job)
-    check, report = tmp_path / "check.py", tmp_path / "report.json"
-    check.write_text(CHECK_TARGETS)
-    subprocess.run(["blender", "-b", str(tmp_path / "mid.blend"), "--factory-startup", "--python-exit-code", "1",
-                    "--python", str(check), "--", str(report)], check=True, capture_output=True, timeout=600)
-    got = json.loads(report.read_text())
+    got = read_blend(tmp_path / "mid.blend", CHECK_TARGETS, tmp_path)
     ((kind, display, location),) = got["targets"].values()
     assert list(got["targets"]) == ["#1 (step 8, 0.8 s) target"] and (kind, display) == ("EMPTY", "PLAIN_AXES")
     np.testing.assert_allclose(location, [1.0, -0.5, 0.25])

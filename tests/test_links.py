@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -89,7 +88,7 @@ def test_npz_export_holds_the_links(tmp_path, chain_run):
 
 
 def test_usd_export_is_linear_basis_curves_in_particle_order(tmp_path, chain_run):
-    pytest.importorskip("pxr")
+    import pxr  # noqa: F401  (usd-core is in the test extra)
     from pxr import Usd, UsdGeom
     _, result = chain_run
     (path,) = ocp.export_result(result, "usd", tmp_path, name="rope", steps_per_frame=1, fps=100)
@@ -175,21 +174,17 @@ def test_the_blend_job_makes_the_links_mesh_edges(tmp_path, rope_simulated):
     assert len(job["mesh"]["vertices"]) == N
 
 
-@pytest.mark.skipif(shutil.which("blender") is None,
-                    reason="Blender is not on PATH (Debian: apt-get install blender)")
+CHECK_EDGES = """\
+obj = [o for o in bpy.context.scene.objects if o.type == "MESH" and o.modifiers][0]
+json.dump({"edges": [list(e.vertices) for e in obj.data.edges],
+           "faces": len(obj.data.polygons), "vertices": len(obj.data.vertices)}, open(out, "w"))
+"""
+
+
+@helpers.needs_blender
 def test_blender_reads_the_chain_as_a_mesh_of_edges(tmp_path, rope_simulated):
     blend = tmp_path / "rope.blend"
     _keyframe("blend", rope_simulated, "--out", blend, cwd=tmp_path)
-    check = tmp_path / "check.py"
-    check.write_text("import bpy, json, sys\n"
-                     "out = sys.argv[sys.argv.index('--') + 1]\n"
-                     "obj = [o for o in bpy.context.scene.objects if o.type == 'MESH' and o.modifiers][0]\n"
-                     "json.dump({'edges': [list(e.vertices) for e in obj.data.edges],\n"
-                     "           'faces': len(obj.data.polygons), 'vertices': len(obj.data.vertices)},\n"
-                     "          open(out, 'w'))\n")
-    report = tmp_path / "report.json"
-    subprocess.run(["blender", "-b", str(blend), "--factory-startup", "--python-exit-code", "1", "--python",
-                    str(check), "--", str(report)], check=True, capture_output=True, timeout=600)
-    got = json.loads(report.read_text())
+    got = helpers.read_blend(blend, CHECK_EDGES, tmp_path)
     assert sorted(sorted(e) for e in got["edges"]) == [[i, i + 1] for i in range(N - 1)]
     assert got["faces"] == 0 and got["vertices"] == N

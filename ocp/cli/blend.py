@@ -26,7 +26,8 @@ import numpy as np
 from models import capabilities
 
 from .._files import safe_name
-from ..export import export_plan, export_result, obstacle_meshes, xyz
+from ..export import export_plan, export_result, obstacle_meshes
+from ..export._positions import xyz
 from ..plotting import keyframe_label
 from .inputs import load_saved, scenario_from_result
 from .session import say

@@ -9,7 +9,6 @@
 * :mod:`ocp.export.usd` — USD (needs the ``usd`` extra).
 """
 
-from ._positions import xyz
 from .formats import (
     FORMATS,
     UP_AXES,
@@ -28,6 +27,7 @@ from .formats import (
 )
 from .links import polylines
 from .results import Result, load_result, save_result
+from .usd import usd_available, write_usd
 
 __all__ = [
     "FORMATS",
@@ -44,9 +44,10 @@ __all__ = [
     "polylines",
     "sample_motion",
     "save_result",
+    "usd_available",
     "write_mdd",
     "write_npz",
     "write_obj_sequence",
     "write_pc2",
-    "xyz",
+    "write_usd",
 ]

@@ -55,7 +55,7 @@ def picture_paths(folder, stem: str = "result") -> dict:
 
 def save_pictures(problem, result, folder, stem: str = "result", *, fps: float = 20,
                   steps_per_frame: int = 1, faces=None, convergence: bool = True, mp4=None,
-                  obstacles=(), edges=None) -> dict:
+                  obstacles=None, edges=None) -> dict:
     """Every picture of a solve or simulation, written into ``folder``.
 
     problem : the :class:`ocp.KeyframeProblem` (keyframes; the uncontrolled motion).
@@ -69,11 +69,15 @@ def save_pictures(problem, result, folder, stem: str = "result", *, fps: float =
     ``STEM_convergence.png``. A picture of an earlier run that this one does not write
     (e.g. the convergence plot of a solve, now a simulation) is removed, so that the
     folder holds only pictures of this result. Returns {kind: path}.
-    edges : the links of a line-linked model (a chain), drawn as lines; default the model's
-        (``capabilities(problem.model).edges``, :mod:`models.protocol`).
+    faces : (n_faces, 3) triangles of a mesh model, drawn as its surface; obstacles : the model's
+        obstacles (drawn grey in 3-D); edges : the links of a line-linked model (a chain), drawn as
+        lines. Each defaults to the model's (``models.capabilities(problem.model)``, :mod:`models.protocol`).
     """
     folder = Path(folder)
-    edges = capabilities(problem.model).edges if edges is None else edges
+    caps = capabilities(problem.model)
+    faces = caps.faces if faces is None else faces
+    obstacles = caps.obstacles if obstacles is None else obstacles
+    edges = caps.edges if edges is None else edges
     traj = result.trajectory()
     solved = isinstance(result, SolvedMotion)
     controlled = solved and bool(np.any(result.u != 0))
